@@ -1,0 +1,65 @@
+"""Command line: ``cclik-drake {view,retarget,demo,...}``.
+
+Each subcommand lives in its own module exposing ``add_parser(subparsers)`` (which
+registers the subparser and sets ``func``) and is listed in ``_SUBCOMMANDS``. Errors
+derived from :class:`cclik_drake.exceptions.CclikError` print one line and exit 2;
+``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from cclik_drake.exceptions import CclikError
+
+# Subcommand modules, in the order shown by --help. A module that is not present yet
+# is skipped, so the CLI grows one subcommand at a time.
+_SUBCOMMANDS = ("view", "retarget", "demo", "scenario", "report", "bench")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="cclik-drake",
+        description="Constrained closed-loop inverse kinematics for humanoids, in Drake.",
+    )
+    parser.add_argument("--debug", action="store_true",
+                        help="show full tracebacks instead of one-line errors")
+    parser.add_argument("--verbose", "-v", action="store_true", help="log more detail")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    subparsers.required = True
+    for name in _SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"cclik_drake.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"cclik_drake.cli.{name}":
+                continue
+            raise
+        module.add_parser(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cclik-drake`` console script. Returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except CclikError as exc:
+        if args.debug:
+            raise
+        print(f"cclik-drake {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"cclik-drake {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
