@@ -1,0 +1,88 @@
+"""Options shared by the ``retarget`` and ``demo`` subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from cclik_drake.core.methods import METHOD_NAMES
+from cclik_drake.exceptions import ConfigError
+from cclik_drake.scenario import Scenario, load_scenario
+
+
+def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
+    """Register the options that select model, method, task set, rate, slice and servo."""
+    parser.add_argument("--method", choices=METHOD_NAMES, default=None,
+                        help=f"CLIK method (default {default_method})")
+    parser.add_argument("--tasks", type=int, choices=(4, 8), default=None,
+                        help="task descriptors: 8 (over-constrained) or 4 (default 8)")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="controller rate [Hz] (default 200)")
+    parser.add_argument("--start", type=float, default=None, metavar="SECONDS",
+                        help="clip start time [s]")
+    parser.add_argument("--end", type=float, default=None, metavar="SECONDS",
+                        help="clip end time [s]")
+    parser.add_argument("--joint-map", default=None, metavar="FILE",
+                        help="YAML joint map for a rig without a built-in map")
+    parser.add_argument("--character", default=None, metavar="FILE",
+                        help="DeepMimic character file (default: next to the clip)")
+    parser.add_argument("--model", default=None, metavar="PATH",
+                        help="SDFormat robot model (default models/sdf/asimo.sdf)")
+    parser.add_argument("--servo", action="store_true", default=None,
+                        help="simulate the robot's joint servos (records q_measured)")
+    parser.add_argument("--feedback", action="store_true", default=None,
+                        help="close the CLIK loop on the measured servo state (with --servo)")
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="simulate at most this long [s]")
+    parser.add_argument("--scenario", default=None, metavar="FILE",
+                        help="start from a YAML scenario file (options above override it)")
+    parser.add_argument("--scenario-name", default=None, metavar="NAME",
+                        help="scenario key inside --scenario (default: the whole file)")
+    parser.set_defaults(default_method=default_method)
+
+
+def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scenario:
+    """Build the scenario: the file given by --scenario (or defaults), then the flags."""
+    if args.scenario:
+        scenario = load_scenario(args.scenario, args.scenario_name)
+    else:
+        scenario = Scenario()
+        scenario.clik.method.name = args.default_method
+    if motion is not None:
+        scenario.motion = str(motion)
+    clik = scenario.clik
+    if args.method is not None:
+        clik.method.name = args.method
+    if args.tasks is not None:
+        clik.num_tasks = args.tasks
+        clik.task_names = []
+    if args.rate is not None:
+        clik.rate = args.rate
+    ref = scenario.reference
+    for name in ("start", "end"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 0:
+                raise ConfigError(f"--{name} must be >= 0 seconds, got {value}")
+            setattr(ref, name, value)
+    if ref.start >= 0 and ref.end >= 0 and ref.end <= ref.start:
+        raise ConfigError(f"--end ({ref.end}) must be after --start ({ref.start})")
+    if args.joint_map:
+        scenario.joint_map = str(Path(args.joint_map))
+    if args.character:
+        scenario.character = str(Path(args.character))
+    if args.model:
+        scenario.model = str(Path(args.model))
+    if args.servo:
+        scenario.servo.enabled = True
+    if args.feedback:
+        if not scenario.servo.enabled:
+            raise ConfigError("--feedback needs --servo (a measured state to close the loop on)")
+        clik.feedback_from_measured = True
+    if args.duration is not None:
+        if args.duration <= 0:
+            raise ConfigError(f"--duration must be > 0 seconds, got {args.duration}")
+        scenario.duration = args.duration
+    scenario.validate()
+    return dataclasses.replace(scenario)

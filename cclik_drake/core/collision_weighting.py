@@ -1,0 +1,294 @@
+"""Collision potential, distance gradients and the collision weighting matrix (eqs 11-23)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cclik_drake.core.joint_limit_weighting import gradient_weights
+from cclik_drake.exceptions import ConfigError
+
+__all__ = [
+    "DEFAULT_DISTANCE_FLOOR",
+    "MAX_WEIGHT",
+    "collision_gradient",
+    "collision_potential",
+    "collision_potential_derivative",
+    "collision_weights",
+    "composite_weights",
+    "distance_gradient",
+]
+
+# Distance below which eqs 17-18 are evaluated at the floor instead [m]: a touching or
+# penetrating pair gets the largest finite potential and gradient.
+DEFAULT_DISTANCE_FLOOR = 1e-3
+
+# Largest diagonal entry of the composite W (eq 22) [-]; keeps eq 8's solve finite.
+MAX_WEIGHT = 1e10
+
+# Distances and point separations at or below this are "degenerate" for eq 13 [m].
+_DEGENERATE_DISTANCE = 1e-9
+
+
+def _check_potential_parameters(rho: float, alpha: float, beta: float, d_floor: float) -> None:
+    for name, value in (("rho", rho), ("alpha", alpha), ("beta", beta), ("d_floor", d_floor)):
+        if not np.isfinite(value) or value <= 0.0:
+            raise ConfigError(f"expected collision parameter {name} finite and > 0, got {value!r}")
+
+
+def _as_output(x: NDArray[np.float64]) -> NDArray[np.float64] | float:
+    return float(x) if x.ndim == 0 else x
+
+
+def collision_potential(
+    d: ArrayLike,
+    rho: float = 1.0,
+    alpha: float = 50.0,
+    beta: float = 2.0,
+    d_floor: float = DEFAULT_DISTANCE_FLOOR,
+) -> NDArray[np.float64] | float:
+    """Collision potential :math:`P` of eq 17 (eq 19 per pair), vectorised over d.
+
+    .. math::
+
+        P = \\rho\\, e^{-\\alpha \\bar d} \\bar d^{-\\beta}, \\qquad
+        \\bar d = \\max(d, d_{floor}).
+
+    Deviation: the paper's P is infinite at d = 0 and undefined for d < 0; here d is
+    clamped to ``d_floor`` so touching or penetrating pairs get the maximum finite
+    potential.
+
+    Args:
+        d: Minimum distance(s), any shape [m] (negative = penetration).
+        rho: Amplitude :math:`\\rho > 0` [-].
+        alpha: Exponential decay rate :math:`\\alpha > 0` [1/m].
+        beta: Power-law exponent :math:`\\beta > 0` [-].
+        d_floor: Clamp distance > 0 [m].
+
+    Returns:
+        P with the shape of d (a float for a scalar d).
+
+    Raises:
+        ConfigError: When a parameter is not > 0.
+    """
+    _check_potential_parameters(rho, alpha, beta, d_floor)
+    db = np.maximum(np.asarray(d, dtype=float), d_floor)
+    return _as_output(rho * np.exp(-alpha * db) * db**-beta)
+
+
+def collision_potential_derivative(
+    d: ArrayLike,
+    rho: float = 1.0,
+    alpha: float = 50.0,
+    beta: float = 2.0,
+    d_floor: float = DEFAULT_DISTANCE_FLOOR,
+) -> NDArray[np.float64] | float:
+    """Derivative :math:`\\partial P / \\partial d` of eq 18, vectorised over d.
+
+    .. math::
+
+        \\frac{\\partial P}{\\partial d} =
+        -\\rho\\, e^{-\\alpha \\bar d} \\bar d^{-\\beta} (\\beta \\bar d^{-1} + \\alpha),
+        \\qquad \\bar d = \\max(d, d_{floor}).
+
+    Deviation: below the floor this is eq 18 *at the floor* (not the zero slope of
+    the clamped P), so a penetrating pair keeps the steepest finite gradient and the
+    largest weight.
+
+    Args:
+        d: Minimum distance(s), any shape [m].
+        rho: Amplitude :math:`\\rho > 0` [-].
+        alpha: Decay rate :math:`\\alpha > 0` [1/m].
+        beta: Exponent :math:`\\beta > 0` [-].
+        d_floor: Clamp distance > 0 [m].
+
+    Returns:
+        :math:`\\partial P/\\partial d` (<= 0) with the shape of d [1/m].
+
+    Raises:
+        ConfigError: When a parameter is not > 0.
+    """
+    _check_potential_parameters(rho, alpha, beta, d_floor)
+    db = np.maximum(np.asarray(d, dtype=float), d_floor)
+    return _as_output(-rho * np.exp(-alpha * db) * db**-beta * (beta / db + alpha))
+
+
+def distance_gradient(
+    J_a: ArrayLike,
+    p_a: ArrayLike,
+    p_b: ArrayLike,
+    J_b: ArrayLike | None,
+    normal: ArrayLike | None = None,
+    distance: float | None = None,
+) -> NDArray[np.float64]:
+    """Gradient of a pair's minimum distance, :math:`\\partial d/\\partial q` (eqs 13, 14).
+
+    .. math::
+
+        \\frac{\\partial d}{\\partial q} =
+        \\frac{1}{d}\\left[J_a^T (p_a - p_b) + J_b^T (p_b - p_a)\\right]^T
+        = \\hat n^T (J_a - J_b), \\qquad \\hat n = \\frac{p_a - p_b}{d},
+
+    eq 13 for a self-collision pair; with ``J_b=None`` (point b on the environment)
+    :math:`J_b = 0`, which is eq 14. :math:`\\hat n` is the unit normal from B to A.
+
+    Choice of :math:`\\hat n` (documented deviations, all equal to eq 13 for a
+    separated pair with :math:`d = |p_a - p_b|`):
+
+    * :math:`\\hat n = \\mathrm{sign}(d)(p_a - p_b)/|p_a - p_b|`: normalised by the
+      point separation rather than by d, so it is a unit vector even when ``distance``
+      comes from elsewhere; the sign keeps Drake's convention
+      :math:`p_a - p_b = d\\, \\hat n` for a penetrating pair (d < 0), where
+      :math:`(p_a - p_b)/|p_a - p_b|` would point the wrong way.
+    * When ``normal`` is given (Drake's ``nhat_BA_W``) it is used whenever d is
+      degenerate (:math:`|d| \\le 10^{-9}` m or coincident points) or the pair
+      penetrates (d < 0), where the witness points do not define the direction well.
+    * Degenerate without ``normal``: the direction is unknown and zeros are returned.
+
+    Args:
+        J_a: Translational Jacobian of the point of A at :math:`p_a`, shape (3, n) [m/rad].
+        p_a: Witness point on A, shape (3,) [m].
+        p_b: Witness point on B, shape (3,) [m].
+        J_b: Jacobian of the point of B at :math:`p_b`, shape (3, n), or None for an
+            environment body (eq 14).
+        normal: Unit normal from B to A, shape (3,), or None.
+        distance: Signed distance d [m]; None means :math:`|p_a - p_b|`.
+
+    Returns:
+        :math:`\\partial d/\\partial q`, shape (n,) [m/rad].
+
+    Raises:
+        ConfigError: On wrong shapes or a zero-length ``normal``.
+    """
+    J_a = np.asarray(J_a, dtype=float)
+    if J_a.ndim != 2 or J_a.shape[0] != 3:
+        raise ConfigError(f"expected J_a of shape (3, n), got {J_a.shape}")
+    J_rel = J_a if J_b is None else J_a - np.asarray(J_b, dtype=float)  # (3, n)
+    if J_rel.shape != J_a.shape:
+        raise ConfigError(f"expected J_b of shape {J_a.shape}, got {np.shape(J_b)}")
+    p_a = np.asarray(p_a, dtype=float)
+    p_b = np.asarray(p_b, dtype=float)
+    if p_a.shape != (3,) or p_b.shape != (3,):
+        raise ConfigError(f"expected p_a and p_b of shape (3,), got {p_a.shape}, {p_b.shape}")
+    diff = p_a - p_b  # (3,)
+    r = float(np.linalg.norm(diff))
+    d = r if distance is None else float(distance)
+    n_hat = None
+    if normal is not None:
+        normal = np.asarray(normal, dtype=float)
+        norm = float(np.linalg.norm(normal)) if normal.shape == (3,) else 0.0
+        if not norm > 0.0:
+            raise ConfigError(f"expected a non-zero normal of shape (3,), got {normal!r}")
+        if abs(d) <= _DEGENERATE_DISTANCE or r <= _DEGENERATE_DISTANCE or d < 0.0:
+            n_hat = normal / norm
+    if n_hat is None:
+        if abs(d) <= _DEGENERATE_DISTANCE or r <= _DEGENERATE_DISTANCE:
+            return np.zeros(J_a.shape[1])
+        n_hat = np.sign(d) * diff / r
+    return J_rel.T @ n_hat
+
+
+def collision_gradient(
+    d: float,
+    grad_d: ArrayLike,
+    rho: float = 1.0,
+    alpha: float = 50.0,
+    beta: float = 2.0,
+    d_floor: float = DEFAULT_DISTANCE_FLOOR,
+) -> NDArray[np.float64]:
+    """Collision gradient of one pair by the chain rule, eqs 12 and 20.
+
+    .. math::
+
+        \\frac{\\partial P_j}{\\partial q} =
+        \\frac{\\partial P_j}{\\partial d_j} \\frac{\\partial d_j}{\\partial q}.
+
+    Args:
+        d: Distance of the pair [m].
+        grad_d: :math:`\\partial d/\\partial q` from :func:`distance_gradient`, shape (n,)
+            [m/rad].
+        rho: Amplitude [-].
+        alpha: Decay rate [1/m].
+        beta: Exponent [-].
+        d_floor: Clamp distance of eqs 17-18 [m].
+
+    Returns:
+        :math:`\\nabla P_j`, shape (n,) [1/rad].
+    """
+    dP_dd = collision_potential_derivative(float(d), rho, alpha, beta, d_floor)
+    return dP_dd * np.asarray(grad_d, dtype=float)
+
+
+def collision_weights(grad_P: ArrayLike, prev_abs_grad_P: ArrayLike | None) -> NDArray[np.float64]:
+    """Diagonal of one pair's collision weighting matrix :math:`W_{COL_j}`, eqs 15-16.
+
+    .. math::
+
+        w_{col_i} = \\begin{cases}
+            1 + |\\partial P/\\partial q_i| & \\Delta|\\partial P/\\partial q_i| \\ge 0,\\\\
+            1 & \\Delta|\\partial P/\\partial q_i| < 0.
+        \\end{cases}
+
+    ``prev_abs_grad_P=None`` (pair seen for the first time) counts as moving toward
+    collision: weighted.
+
+    Args:
+        grad_P: :math:`\\nabla P_j`, shape (n,) [1/rad].
+        prev_abs_grad_P: :math:`|\\nabla P_j|` of the previous step for the *same* pair,
+            shape (n,), or None.
+
+    Returns:
+        Weights, shape (n,), each >= 1 [-].
+    """
+    return gradient_weights(grad_P, prev_abs_grad_P)
+
+
+def composite_weights(
+    w_jl: ArrayLike,
+    w_col_pairs: ArrayLike,
+    num_checked_pairs: int,
+    max_weight: float = MAX_WEIGHT,
+) -> NDArray[np.float64]:
+    """Diagonal of the composite weighting matrix W, eqs 21-23.
+
+    .. math::
+
+        W_{COL} = \\frac{1}{N_c} \\sum_{j=1}^{N_c} W_{COL_j}, \\qquad
+        W = a W_{JL} + (1 - a) W_{COL}, \\qquad a = \\frac{1}{N_c + 1}.
+
+    Of the :math:`N_c` checked pairs only the k rows of ``w_col_pairs`` are given; the
+    other :math:`N_c - k` pairs (culled, far away) have a negligible potential and
+    contribute :math:`W_{COL_j} = I`. :math:`N_c = 0` gives :math:`W = W_{JL}`. The
+    result is capped at ``max_weight`` so eq 8 stays finite.
+
+    Args:
+        w_jl: Diagonal of :math:`W_{JL}`, shape (n,) (ones without joint-limit weighting).
+        w_col_pairs: Diagonals of :math:`W_{COL_j}` of the near pairs, shape (k, n).
+        num_checked_pairs: :math:`N_c \\ge k`, every pair checked for collision.
+        max_weight: Cap of every diagonal entry, >= 1 [-].
+
+    Returns:
+        Diagonal of W, shape (n,), in [1, max_weight] [-].
+
+    Raises:
+        ConfigError: On mismatched shapes, :math:`N_c < k` or a cap below 1.
+    """
+    w_jl = np.asarray(w_jl, dtype=float)
+    if w_jl.ndim != 1:
+        raise ConfigError(f"expected w_jl of shape (n,), got {w_jl.shape}")
+    n = w_jl.shape[0]
+    W_pairs = np.asarray(w_col_pairs, dtype=float).reshape(-1, n)  # (k, n)
+    k = W_pairs.shape[0]
+    N_c = int(num_checked_pairs)
+    if N_c != num_checked_pairs or N_c < k:
+        raise ConfigError(
+            f"expected num_checked_pairs an integer >= {k} (the given pair rows), "
+            f"got {num_checked_pairs!r}"
+        )
+    if not max_weight >= 1.0:
+        raise ConfigError(f"expected max_weight >= 1, got {max_weight!r}")
+    if N_c == 0:
+        return np.minimum(w_jl, max_weight)
+    w_col = (np.sum(W_pairs, axis=0) + (N_c - k)) / N_c  # (n,)
+    a = 1.0 / (N_c + 1)
+    return np.minimum(a * w_jl + (1.0 - a) * w_col, max_weight)

@@ -1,0 +1,184 @@
+"""Scenario dataclasses: everything a diagram needs, loadable from YAML with pydrake."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+
+from cclik_drake.exceptions import ConfigError, InputFileError
+from cclik_drake.model import Obstacle
+from cclik_drake.paths import DEFAULT_MODEL_PATH, PROJECT_ROOT, motions_dir
+from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+
+__all__ = [
+    "DEFAULT_MOTION",
+    "ReferenceConfig",
+    "Scenario",
+    "ServoConfig",
+    "VisualizationConfig",
+    "load_scenarios",
+    "load_scenario",
+    "resolve_model_path",
+    "resolve_motion_path",
+]
+
+DEFAULT_MOTION = "default"
+"""Motion name of the embedded synthetic default motion."""
+
+_MOTIONS_PREFIX = "motions:"
+
+
+@dataclass
+class ReferenceConfig:
+    """How a mocap clip becomes task-descriptor references."""
+
+    # Zero-phase low-pass cut-off applied to the mocap positions [Hz].
+    cutoff_hz: float = 6.0
+    # Rotate the clip about the vertical so the performer initially faces the robot's +x.
+    align_heading: bool = True
+    # Clip start time [s]; negative means the clip's beginning.
+    start: float = -1.0
+    # Clip end time [s]; negative means the clip's end.
+    end: float = -1.0
+    # Time the CLIK may settle on the first reference frame before the clip plays [s]
+    # (the settled pose is the initial pose; 0 starts from the model's neutral pose).
+    settle_time: float = 1.0
+
+
+@dataclass
+class ServoConfig:
+    """The simulated robot: a discrete MultibodyPlant whose joints track the CLIK output."""
+
+    # Simulate the servo plant (False: the CLIK's commanded positions are the result).
+    enabled: bool = False
+    # Time step of the discrete servo plant [s].
+    time_step: float = 0.001
+    # Multiplier on the SDF's drake:controller_gains (p and d) [-].
+    gain_scale: float = 1.0
+
+
+@dataclass
+class VisualizationConfig:
+    """Drake Meshcat visualisation."""
+
+    # Show the diagram in Meshcat (a Meshcat instance must be passed to the builder).
+    meshcat: bool = False
+    # Also show the collision geometry (togglable in the Meshcat panel).
+    show_collision: bool = True
+    # Publish period of the visualiser and overlays [s].
+    publish_period: float = 1.0 / 30.0
+
+
+@dataclass
+class Scenario:
+    """One retargeting experiment: model, motion, method, task set, rate, servo, display."""
+
+    # SDFormat model; empty selects the bundled models/sdf/asimo.sdf.
+    model: str = ""
+    # Motion file (BVH, DeepMimic .txt, AMC) or "default" (embedded synthetic motion).
+    # "motions:cmu/x.bvh" is relative to the shared motions folder ($CCLIK_MOTIONS_DIR).
+    motion: str = DEFAULT_MOTION
+    # DeepMimic character file; empty: humanoid3d_character.txt next to the clip.
+    character: str = ""
+    # YAML joint map for rigs without a built-in map; empty: auto-detect.
+    joint_map: str = ""
+    # Simulated duration [s]; negative: the whole (sliced) clip.
+    duration: float = -1.0
+    # Reference generation.
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    # The constrained CLIK controller (method, task set, rate, gains).
+    clik: ConstrainedClikConfig = field(default_factory=ConstrainedClikConfig)
+    # The simulated joint servos.
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    # Visualisation.
+    visualization: VisualizationConfig = field(default_factory=VisualizationConfig)
+    # Environment obstacles welded to the world (avoided through eq 14).
+    obstacles: list[Obstacle] = field(default_factory=list)
+
+    def validate(self) -> None:
+        """Raise ConfigError for inconsistent values."""
+        self.clik.validate()
+        if self.servo.time_step <= 0:
+            raise ConfigError(f"servo.time_step must be > 0, got {self.servo.time_step}")
+        if self.reference.cutoff_hz <= 0:
+            raise ConfigError(f"reference.cutoff_hz must be > 0, got {self.reference.cutoff_hz}")
+        if self.reference.settle_time < 0:
+            raise ConfigError("reference.settle_time must be >= 0")
+        if self.visualization.publish_period <= 0:
+            raise ConfigError("visualization.publish_period must be > 0")
+
+
+def resolve_model_path(model: str) -> Path:
+    """The model file of a scenario's ``model`` field (empty: the bundled model)."""
+    if not model:
+        return DEFAULT_MODEL_PATH
+    path = Path(model).expanduser()
+    if not path.is_absolute() and not path.exists():
+        candidate = PROJECT_ROOT / path
+        if candidate.exists():
+            path = candidate
+    return path
+
+
+def resolve_motion_path(motion: str) -> str | Path:
+    """``"default"`` stays as is; ``motions:REL`` resolves under the shared motions folder."""
+    if motion == DEFAULT_MOTION:
+        return motion
+    if motion.startswith(_MOTIONS_PREFIX):
+        return motions_dir() / motion[len(_MOTIONS_PREFIX):]
+    return Path(motion).expanduser()
+
+
+def load_scenarios(path: str | Path) -> dict[str, Scenario]:
+    """Load every named scenario of a YAML file (top-level keys are names).
+
+    Raises:
+        InputFileError: unreadable file, unknown keys or wrong types (one line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(path, "scenario file not found (expected a YAML file)")
+    try:
+        import yaml
+
+        raw = yaml.safe_load(path.read_text())
+    except Exception as exc:  # noqa: BLE001 - any parse problem is a bad file
+        raise InputFileError(path, f"not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(raw, dict) or not raw:
+        raise InputFileError(path, "expected a mapping of scenario names to scenarios")
+    return {name: load_scenario(path, name) for name in raw}
+
+
+def load_scenario(path: str | Path, name: str | None = None, *,
+                  overrides: str | None = None) -> Scenario:
+    """Load one scenario (``name`` of a multi-scenario file, or the whole file).
+
+    Args:
+        path: YAML file.
+        name: Top-level key of the scenario; None loads the file's root as a scenario.
+        overrides: Optional YAML text applied on top (like Drake's ``--scenario_text``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(path, "scenario file not found (expected a YAML file)")
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name,
+                                   defaults=Scenario())
+        if overrides:
+            scenario = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
+    except Exception as exc:  # noqa: BLE001 - Drake raises RuntimeError with details
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputFileError(path, message, field=name) from None
+    try:
+        scenario.validate()
+    except ConfigError as exc:
+        raise InputFileError(path, str(exc), field=name) from None
+    return scenario
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """Plain-dict form of a scenario (for ``params`` in RUN.npz)."""
+    return dataclasses.asdict(scenario)

@@ -1,0 +1,107 @@
+"""A system that reports descriptor positions and pair distances of a joint configuration."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, Diagram, LeafSystem, ValueProducer
+
+from cclik_drake.model import RobotModel
+from cclik_drake.systems.robot_kinematics import RobotKinematics
+
+__all__ = ["KinematicsMonitor"]
+
+
+class KinematicsMonitor(LeafSystem):
+    """Evaluates, for the joint positions on its input, what a user checks and records.
+
+    Used on the CLIK's commanded positions and on the servo plant's measured positions
+    alike, so both are judged by the same geometry.
+
+    .. pydrake_system::
+
+        name: KinematicsMonitor
+        input_ports:
+        - positions
+        output_ports:
+        - task_position
+        - pair_distance
+        - closest_pair
+
+    ``positions`` (n) joint positions (or a state ``[q; v]`` of length 2n, whose first n
+    entries are used); ``task_position`` (3 nt) descriptor positions in world [m];
+    ``pair_distance`` (np) signed distance of every checked pair [m];
+    ``closest_pair`` (7) ``[d, p_WCa (3), p_WCb (3)]`` of the closest pair.
+
+    Args:
+        robot_diagram: Built plant + scene graph diagram (its own; not the simulated one).
+        robot: Handles of that diagram's robot.
+        task_names: Descriptor names of the task positions output.
+        input_size: n or 2n (see above); default n.
+    """
+
+    def __init__(self, *, robot_diagram: Diagram, robot: RobotModel, task_names,
+                 input_size: int | None = None) -> None:
+        super().__init__()
+        self._kin = RobotKinematics(robot_diagram, robot, task_names)
+        n = robot.plant.num_positions()
+        self._n = n
+        self._input = self.DeclareVectorInputPort("positions", input_size or n)
+        self._context_cache = self.DeclareCacheEntry(
+            description="robot context at the input positions",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
+                calc=self._calc_context),
+            prerequisites_of_calc={self._input.ticket()},
+        )
+        self._distance_cache = self.DeclareCacheEntry(
+            description="pair distances at the input positions",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_distances),
+            prerequisites_of_calc={self._context_cache.ticket()},
+        )
+        nt = len(self._kin.task_names)
+        self.DeclareVectorOutputPort("task_position", 3 * nt, self._calc_task_position,
+                                     prerequisites_of_calc={self._context_cache.ticket()})
+        self.DeclareVectorOutputPort("pair_distance", self._kin.num_pairs,
+                                     self._calc_pair_distance,
+                                     prerequisites_of_calc={self._distance_cache.ticket()})
+        self.DeclareVectorOutputPort("closest_pair", 7, self._calc_closest_pair,
+                                     prerequisites_of_calc={self._distance_cache.ticket()})
+
+    @property
+    def kinematics(self) -> RobotKinematics:
+        """The evaluator of this monitor's robot diagram."""
+        return self._kin
+
+    def _calc_context(self, context: Context, value: AbstractValue) -> None:
+        q = self._input.Eval(context)[:self._n]
+        self._kin.set_positions(value.get_mutable_value(), q)
+
+    def _calc_distances(self, context: Context, value: AbstractValue) -> None:
+        robot_context = self._context_cache.Eval(context)
+        # Distances only; the closest pair's witness points are queried on demand.
+        pairs = self._kin.pair_distances(robot_context, jacobian_distance=-np.inf)
+        value.set_value(pairs)
+
+    def _calc_task_position(self, context: Context, output: BasicVector) -> None:
+        robot_context = self._context_cache.Eval(context)
+        output.SetFromVector(self._kin.task_positions(robot_context).reshape(-1))
+
+    def _calc_pair_distance(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._distance_cache.Eval(context).distance)
+
+    def _calc_closest_pair(self, context: Context, output: BasicVector) -> None:
+        distance = self._distance_cache.Eval(context).distance
+        if distance.size == 0 or not np.any(np.isfinite(distance)):
+            output.SetFromVector(np.concatenate([[np.inf], np.zeros(6)]))
+            return
+        d_min = float(np.min(distance))
+        robot_context = self._context_cache.Eval(context)
+        pairs = self._kin.pair_distances(robot_context, jacobian_distance=d_min + 1e-9,
+                                         max_distance=d_min + 1e-6, jacobians=False)
+        row = int(np.argmin(pairs.distance[pairs.active])) if pairs.active.size else None
+        if row is None:
+            output.SetFromVector(np.concatenate([[d_min], np.zeros(6)]))
+            return
+        output.SetFromVector(np.concatenate([[d_min], pairs.p_WCa[row], pairs.p_WCb[row]]))
