@@ -42,37 +42,57 @@ out at rate :math:`\\kappa`.
 :math:`u_j = |T_j|^{-1} \\sum_{(l,\\sigma) \\in T_j} \\sigma E_l \\hat n_j` (m,),
 modified reference :math:`\\dot x_r' = \\dot x_r + \\sum_j c_j u_j` with speeds
 :math:`c_j \\ge 0` [m/s]; only the normal component of the descriptor's velocity
-changes, so the collision point slides along the virtual-surface tangent.
-With :math:`A_{ij} = g_i^T J^* u_j`,
+changes, so the collision point slides along the virtual-surface tangent. A pair is
+*servable* when it has targets and :math:`A_{jj} >` ``min_redirect_effect``, where
+:math:`A_{ij} = g_i^T J^* u_j` (otherwise the descriptor barely moves the collision
+point, e.g. in over-constrained stacks, and the pair is left to step 5). Over the
+servable active pairs S,
 
 .. math::
 
-    c = \\arg\\min \\|c\\| \\quad \\text{s.t.} \\quad A c \\ge b \\text{ (all active pairs)},
-    \\quad c \\ge 0,
+    c = \\arg\\min_{c \\ge 0} \\sum_{j \\in S} \\frac{c_j^2}{s_j}
+    \\quad \\text{s.t.} \\quad
+    A_{ii} c_i + s_i \\sum_{j \\ne i} A_{ij} c_j \\ge b_i \\quad (i \\in S),
 
-a least-distance program solved exactly through NNLS (Lawson & Hanson), with
-:math:`c_j = 0` for pairs that cannot be served through the task (no targets, or
-:math:`A_{jj} \\le` ``min_redirect_effect``: the descriptor barely moves the collision
-point, e.g. in over-constrained stacks). If the program is infeasible, the
-non-negative least-squares compromise over the pairs with :math:`b_j > 0` is used.
-Finally :math:`c \\le` ``max_redirect_speed``. The joint velocity is
-:math:`\\dot q = J^* (\\dot x_r' + K' e)`, eq 24.
+a least-distance program (in :math:`y_j = c_j / \\sqrt{s_j}`) solved exactly through
+NNLS (Lawson & Hanson, ch. 23); then :math:`c \\le` ``max_redirect_speed``. If the
+program is infeasible the non-negative least-squares compromise over the pairs with
+:math:`b_i > 0` is used. The weights are the one addition to the plain
+:math:`\\min \\|c\\|, A c \\ge b`: with hard, unweighted coupling a pair entering
+the zone (:math:`s_i = 0^+`) would at once forbid other corrections from lowering its
+normal velocity and lend its redirect to other pairs, a jump in :math:`\\dot q`.
+Weighting the cross-pair terms of row i by :math:`s_i` and the cost of :math:`c_j` by
+:math:`1/s_j` makes every pair's influence fade out continuously at :math:`d_c`,
+while for :math:`s = 1` (all pairs within :math:`d_c/2`) it is exactly
+:math:`\\min \\|c\\|` s.t. :math:`A c \\ge b`, and a single pair gets exactly
+:math:`c = b / A_{jj}`. The joint velocity is :math:`\\dot q = J^* (\\dot x_r' + K' e)`,
+eq 24.
 
 **5. Joint-space fallback (a deviation from the paper that guarantees the
-property).** With :math:`r_i = t_i - g_i^T \\dot q` the remaining deficits, if any
-:math:`r_i > 0`, add the minimal correction
-:math:`\\delta = \\arg\\min \\|\\delta\\|` s.t. :math:`g_i^T \\delta \\ge r_i` for
-all active i; for one pair :math:`\\delta = g_j r_j / \\|g_j\\|^2`. If those
-constraints contradict each other (dependent gradients), the least-squares
-:math:`\\delta = G^+ r_+` is used and a warning logged.
+property).** Remaining deficits, with the same :math:`s_i` weighting of other pairs'
+redirects, :math:`r_i = t_i - (v_{n,i} + A_{ii} c_i + s_i \\sum_{j \\ne i} A_{ij} c_j)`.
+If any :math:`r_i > 0` the correction :math:`\\delta = \\sum_j g_j \\mu_j`,
+:math:`\\mu \\ge 0`, minimizing
+:math:`\\|\\delta\\|^2 + \\sum_j \\frac{1 - s_j}{s_j} \\|g_j\\|^2 \\mu_j^2` s.t.
+:math:`\\|g_i\\|^2 \\mu_i + s_i \\sum_{j \\ne i} g_i^T g_j \\mu_j \\ge r_i` for every
+active i, is added to :math:`\\dot q`. For one pair this is
+:math:`\\delta = g_j r_j / \\|g_j\\|^2`; with every :math:`s = 1` it is the minimal
+:math:`\\|\\delta\\|` with :math:`g_i^T \\delta \\ge r_i`. If the constraints
+contradict each other (e.g. opposite gradients: squeezed between two bodies), the
+least-squares :math:`\\delta` over the pairs with :math:`r_i > 0` is used and a warning
+logged.
 
 **Properties.** All pairs at :math:`d_j \\ge d_c`: the output equals eq 7 exactly.
-Continuous in :math:`d_j` (at :math:`d_c` in particular). Whenever the fallback is
-feasible (e.g. the active gradients are linearly independent),
-:math:`g_j^T \\dot q \\ge t_j`, hence no approaching normal velocity for
-:math:`d_j \\le d_c/2`. **Assumptions:** :math:`\\dot d_j = g_j^T \\dot q` to first
-order; the normals and signs σ follow the conventions above; the caller uses the
-same :math:`J^*` for the rest of the step.
+Continuous in every :math:`d_j` (at :math:`d_c` and :math:`d_c/2` in particular) as
+long as the programs stay feasible. For :math:`d_i \\le d_c/2` (:math:`s_i = 1`) row i
+is exact, so :math:`g_i^T \\dot q \\ge t_i \\ge 0`: no approaching normal velocity
+whenever step 5 is feasible (e.g. linearly independent active gradients). Between
+:math:`d_c/2` and :math:`d_c` a lone pair's approach speed is exactly
+:math:`(1 - s_i) |v_{n,i}|`; with several pairs it may exceed that by
+:math:`(1 - s_i)` times the harm other pairs' corrections do to it. **Assumptions:**
+:math:`\\dot d_j = g_j^T \\dot q` to first order; the normals and signs σ follow the
+conventions above; the caller integrates the returned :math:`\\dot q` with the same
+:math:`J^*` used here.
 """
 
 from __future__ import annotations
@@ -450,7 +470,7 @@ def virtual_surface_velocity(
         if y is None:
             needy = b_s > 0.0
             y = scipy.optimize.nnls(A_y[needy], b_s[needy])[0]
-        c_act[servable] = np.minimum(np.sqrt(s_s) * y, max_redirect_speed)
+        c_act[servable] = np.clip(np.sqrt(s_s) * y, 0.0, max_redirect_speed)
     x_dot_ref_mod = x_dot_ref + U @ c_act  # (m,)
     qdot = J_star @ (x_dot_ref_mod + gain_scale * gains * error)  # (n,)
 

@@ -159,7 +159,7 @@ class _Tokens:
     def rest_of_line(self, line: int) -> list[str]:
         words = []
         while not self.done() and self.items[self.pos][1] == line \
-                and self.items[self.pos][0] not in "{}":
+                and self.items[self.pos][0] not in ("{", "}"):
             words.append(self.items[self.pos][0])
             self.pos += 1
         return words

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -173,7 +174,9 @@ def _row_lines(text: str) -> list[int]:
     return lines
 
 
-def _normalised(q: np.ndarray, source: str, what: str, row_line) -> np.ndarray:
+def _normalised(q: np.ndarray, source: str, what: str,
+                row_line: Callable[[int], int | None]) -> np.ndarray:
+    """(N, 4) quaternions scaled to unit length; a zero one is an InputFileError."""
     norms = np.linalg.norm(q, axis=1)
     bad = norms < 1e-6
     if bad.any():

@@ -113,7 +113,6 @@ class RobotKinematics:
 
     def task_positions(self, root_context: Context) -> np.ndarray:
         """(nt, 3) world positions of the task descriptors [m]."""
-        plant = self.robot.plant
         plant_context = self.plant_context(root_context)
         return np.array([frame.CalcPoseInWorld(plant_context).translation()
                          for frame in self._task_frames]).reshape(-1, 3)

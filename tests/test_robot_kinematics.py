@@ -1,0 +1,102 @@
+"""Drake kinematics/distance glue vs independent computation (finite differences, eq 13)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cclik_drake.model import TASK_SETS, load_robot_model
+from cclik_drake.systems.robot_kinematics import RobotKinematics
+
+
+# Collision geometries of the model that are spheres.
+_SPHERE_GEOMETRIES = {"hand"}
+
+
+@pytest.fixture(scope="module")
+def kin():
+    diagram, robot = load_robot_model()
+    return RobotKinematics(diagram, robot, TASK_SETS[8])
+
+
+def _random_q(kin, rng):
+    robot = kin.robot
+    lo = np.where(np.isfinite(robot.q_lower), robot.q_lower, -np.pi)
+    hi = np.where(np.isfinite(robot.q_upper), robot.q_upper, np.pi)
+    q = robot.q_neutral + 0.3 * rng.uniform(-1, 1, lo.size) * (hi - lo) / 2
+    return np.clip(q, lo, hi)
+
+
+def test_task_jacobian_matches_finite_differences(kin):
+    rng = np.random.default_rng(3)
+    context = kin.robot_diagram.CreateDefaultContext()
+    for _ in range(3):
+        q = _random_q(kin, rng)
+        kin.set_positions(context, q)
+        J = kin.task_kinematics(context).J
+        h = 1e-6
+        J_fd = np.empty_like(J)
+        for i in range(q.size):
+            dq = np.zeros_like(q)
+            dq[i] = h
+            kin.set_positions(context, q + dq)
+            plus = kin.task_positions(context).reshape(-1)
+            kin.set_positions(context, q - dq)
+            minus = kin.task_positions(context).reshape(-1)
+            J_fd[:, i] = (plus - minus) / (2 * h)
+        np.testing.assert_allclose(J, J_fd, atol=1e-6)
+
+
+def test_pair_distances_cover_every_checked_pair(kin):
+    context = kin.robot_diagram.CreateDefaultContext()
+    pairs = kin.pair_distances(context, jacobian_distance=np.inf)
+    assert pairs.distance.shape == (len(kin.robot.collision_pairs),)
+    assert np.all(np.isfinite(pairs.distance))
+    assert pairs.active.size == pairs.distance.size
+    # Witness points are separated by exactly the distance along Drake's normal.
+    gap = np.einsum("ki,ki->k", pairs.p_WCa - pairs.p_WCb, pairs.nhat_BA_W)
+    np.testing.assert_allclose(gap, pairs.distance[pairs.active], atol=1e-6)
+
+
+def test_distance_gradient_normal_form_equals_eq13_and_finite_differences(kin):
+    """∂d/∂q from Drake's normal equals eq 13's (p_a − p_b)/d form and FD of d(q)."""
+    rng = np.random.default_rng(7)
+    context = kin.robot_diagram.CreateDefaultContext()
+    checked = exact = 0
+    for _ in range(6):
+        q = _random_q(kin, rng)
+        kin.set_positions(context, q)
+        pairs = kin.pair_distances(context, jacobian_distance=0.25)
+        for row, index in enumerate(pairs.active):
+            d = pairs.distance[index]
+            if d < 0.01:
+                continue  # eq 13 is defined for separated pairs
+            # Eq 13: (1/d) [J_aᵀ(p_a − p_b) + J_bᵀ(p_b − p_a)]
+            diff = pairs.p_WCa[row] - pairs.p_WCb[row]
+            eq13 = (pairs.J_a[row].T @ diff - pairs.J_b[row].T @ diff) / d
+            np.testing.assert_allclose(pairs.gradient[row], eq13, atol=1e-6)
+            # Sphere (hand) pairs have a unique witness point computed in closed form:
+            # tight check. Box/capsule/ellipsoid pairs are solved iteratively (FCL's GJK,
+            # ~2e-6 m distance noise) and may be near-parallel (non-unique witness set,
+            # where d(q) has a kink and FD averages one-sided slopes): a larger step and
+            # 5 % of the gradient norm.
+            pair = kin.robot.collision_pairs[index]
+            iterative = not {pair.geometry_a, pair.geometry_b} & _SPHERE_GEOMETRIES
+            h = 1e-3 if iterative else 1e-5
+            fd = np.empty(q.size)
+            for i in range(q.size):
+                dq = np.zeros_like(q)
+                dq[i] = h
+                kin.set_positions(context, q + dq)
+                plus = kin.pair_distances(context, jacobian_distance=-np.inf).distance[index]
+                kin.set_positions(context, q - dq)
+                minus = kin.pair_distances(context, jacobian_distance=-np.inf).distance[index]
+                fd[i] = (plus - minus) / (2 * h)
+            kin.set_positions(context, q)
+            tolerance = 5e-2 * np.linalg.norm(fd) + 5e-3 if iterative else 1e-6
+            np.testing.assert_allclose(pairs.gradient[row], fd, atol=tolerance,
+                                       err_msg=pair.name)
+            checked += 1
+            exact += not iterative
+    assert checked >= 3
+    assert exact >= 3
