@@ -160,8 +160,6 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
         if bar is not None:
             bar.update(round(t_next - t, 3))
         t = t_next
-    # One more publish so the final state is logged.
-    handles.diagram.ForcedPublish(context)
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - started

@@ -27,6 +27,7 @@ from cclik_drake.core.collision_weighting import (
 from cclik_drake.core.gradient_projection import gradient_projection_velocity
 from cclik_drake.core.joint_limit_weighting import (
     GRADIENT_CAP,
+    LIMIT_MARGIN,
     gradient_weights,
     joint_limit_gradient,
     joint_limit_potential,
@@ -61,6 +62,7 @@ from cclik_drake.core.virtual_surface import (
 __all__ = [
     "DEFAULT_DISTANCE_FLOOR",
     "GRADIENT_CAP",
+    "LIMIT_MARGIN",
     "MAX_WEIGHT",
     "METHOD_NAMES",
     "ClikConfig",

@@ -21,7 +21,7 @@ def gradient_projection_velocity(
     k: float,
     damping: float,
 ) -> NDArray[np.float64]:
-    """Joint velocity of the classic gradient projection method (section III, [1], [13]).
+    """Gradient projection baseline: eq 7 plus a null-space term (section III, [1], [13]).
 
     .. math::
 

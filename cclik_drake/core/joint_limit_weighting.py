@@ -9,15 +9,20 @@ from cclik_drake.exceptions import ConfigError
 
 __all__ = [
     "GRADIENT_CAP",
+    "LIMIT_MARGIN",
     "gradient_weights",
     "joint_limit_gradient",
     "joint_limit_potential",
     "joint_limit_weights",
 ]
 
-# Magnitude returned for |dH/dq_i| at or beyond a joint limit (where the true value is
-# infinite) [1/rad]; keeps every downstream quantity finite.
-GRADIENT_CAP = 1e12
+# Width of the band at each limit, relative to the joint's range, inside which (and
+# beyond the limit) the gradient is extended linearly instead of going to infinity [-].
+LIMIT_MARGIN = 1e-6
+
+# Largest magnitude ever returned for dH/dq_i [1/rad]; only reached for absurd
+# violations, it just keeps the value finite.
+GRADIENT_CAP = 1e300
 
 
 def _check_limits(
@@ -64,6 +69,22 @@ def joint_limit_potential(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> f
     return float(np.sum(0.25 * (hi - lo) ** 2 / den))
 
 
+def _chan_dubey(q, lo, hi):
+    """dH/dq_i of [14] and its derivative d^2H/dq_i^2, elementwise (finite limits)."""
+    a, b = hi - q, q - lo  # distances to the upper and lower limit
+    R2 = (hi - lo) ** 2
+    f = R2 * (2.0 * q - hi - lo) / (4.0 * a * a * b * b)
+    df = (
+        R2
+        / 4.0
+        * (
+            2.0 / (a * a * b * b)
+            + (2.0 * q - hi - lo) * (2.0 / (a**3 * b * b) - 2.0 / (a * a * b**3))
+        )
+    )
+    return f, df
+
+
 def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> NDArray[np.float64]:
     """Joint-limit gradient :math:`\\partial H / \\partial q_i` (the equation after eq 9).
 
@@ -74,10 +95,16 @@ def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> ND
              {4 (q_{i,max} - q_i)^2 (q_i - q_{i,min})^2}.
 
     Zero at mid-range, it tends to :math:`\\pm\\infty` at the limits. Deviations kept
-    for robustness: a joint with an infinite limit (e.g. a continuous yaw) gets 0;
-    at or beyond a limit, and wherever the formula exceeds it, the magnitude is
-    capped at :data:`GRADIENT_CAP` with the sign of the nearer limit (+ at the upper,
-    - at the lower), never inf or NaN. A NaN in ``q`` propagates to that entry.
+    for robustness: a joint with an infinite limit (e.g. a continuous yaw) gets 0.
+    Within :math:`\\epsilon =` :data:`LIMIT_MARGIN` :math:`\\cdot (q_{i,max} - q_{i,min})` of a
+    limit, at it and beyond it, the formula is replaced by its first-order (C^1)
+    extension from :math:`q_{i,max} - \\epsilon` (or :math:`q_{i,min} + \\epsilon`):
+    large, finite (about :math:`7.5 \\cdot 10^{11}/\\text{range}` at the limit), with the
+    sign of the nearer limit (+ upper, - lower), and still growing with the violation.
+    A flat cap would make :math:`\\Delta|\\partial H/\\partial q_i| = 0` there, which
+    eq 10 counts as "moving toward", freezing for good a joint that starts beyond its
+    limit; with the extension, moving back in is recognised as moving away. Values
+    are clipped to :data:`GRADIENT_CAP`. A NaN in ``q`` propagates to that entry.
 
     Args:
         q: Joint positions, shape (n,) [rad].
@@ -93,16 +120,15 @@ def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> ND
     q, q_min, q_max = _check_limits(q, q_min, q_max)
     grad = np.zeros_like(q)  # (n,)
     finite = np.isfinite(q_min) & np.isfinite(q_max)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        rng = q_max - q_min
-        num = rng**2 * (2.0 * q - q_max - q_min)
-        den = 4.0 * (q_max - q) ** 2 * (q - q_min) ** 2
-        raw = num / den
-    inside = finite & (q > q_min) & (q < q_max)
-    # Denominator underflow a hair inside a limit gives +-inf: the clip caps it too.
-    grad[inside] = np.clip(raw[inside], -GRADIENT_CAP, GRADIENT_CAP)
-    grad[finite & (q >= q_max)] = GRADIENT_CAP
-    grad[finite & (q <= q_min)] = -GRADIENT_CAP
+    if not np.any(finite):
+        return grad
+    qf, lo, hi = q[finite], q_min[finite], q_max[finite]
+    eps = LIMIT_MARGIN * (hi - lo)  # (n_finite,)
+    q_eval = np.clip(qf, lo + eps, hi - eps)  # the formula is only evaluated in the band
+    with np.errstate(over="ignore", invalid="ignore"):
+        f, df = _chan_dubey(q_eval, lo, hi)
+        g = f + df * (qf - q_eval)  # C^1 extension; equals f inside the band
+    grad[finite] = np.clip(g, -GRADIENT_CAP, GRADIENT_CAP)
     grad[np.isnan(q)] = np.nan
     return grad
 

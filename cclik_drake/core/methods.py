@@ -65,7 +65,8 @@ class ClikConfig:
     # Damping lambda of eq 8 [m/rad for position rows; same units as the singular values
     # of J W^-1/2].
     damping: float = 0.05
-    # Default per-descriptor feedback gain K_k of eq 7 [1/s].
+    # Default per-descriptor feedback gain K_k of eq 7, expanded by the caller into
+    # StepInput.gains [1/s].
     gains: float = 20.0
     # Extra damping at a singularity for the variable-damping schedule; 0 turns it off
     # [same units as damping].
@@ -148,9 +149,16 @@ class GradientProjectionConfig:
     beta: float = 2.0
     # Distances below this are evaluated at it in eqs 17-18 [m].
     distance_floor: float = DEFAULT_DISTANCE_FLOOR
+    # Pairs farther than this are left out of grad(P_total) [m].
+    influence_distance: float = 0.15
 
     def validate(self) -> None:
         """Raises ConfigError when a field is out of range."""
+        _require(
+            _finite(self.influence_distance) and self.influence_distance > 0,
+            "gradient_projection.influence_distance > 0 [m]",
+            self.influence_distance,
+        )
         _require(
             _finite(self.gain) and self.gain >= 0,
             "gradient_projection.gain >= 0",
@@ -540,6 +548,7 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
         max_redirect_speed=vs.max_redirect_speed,
         rows_per_descriptor=int(inp.rows_per_descriptor),
         min_redirect_effect=vs.min_redirect_effect,
+        joint_weights=w,
     )
     return StepResult(
         qdot=res.qdot,

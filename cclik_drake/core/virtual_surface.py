@@ -71,13 +71,15 @@ eq 24.
 **5. Joint-space fallback (a deviation from the paper that guarantees the
 property).** Remaining deficits, with the same :math:`s_i` weighting of other pairs'
 redirects, :math:`r_i = t_i - (v_{n,i} + A_{ii} c_i + s_i \\sum_{j \\ne i} A_{ij} c_j)`.
-If any :math:`r_i > 0` the correction :math:`\\delta = \\sum_j g_j \\mu_j`,
+If any :math:`r_i > 0` the correction :math:`\\delta = W^{-1} \\sum_j g_j \\mu_j`,
 :math:`\\mu \\ge 0`, minimizing
-:math:`\\|\\delta\\|^2 + \\sum_j \\frac{1 - s_j}{s_j} \\|g_j\\|^2 \\mu_j^2` s.t.
-:math:`\\|g_i\\|^2 \\mu_i + s_i \\sum_{j \\ne i} g_i^T g_j \\mu_j \\ge r_i` for every
-active i, is added to :math:`\\dot q`. For one pair this is
-:math:`\\delta = g_j r_j / \\|g_j\\|^2`; with every :math:`s = 1` it is the minimal
-:math:`\\|\\delta\\|` with :math:`g_i^T \\delta \\ge r_i`. If the constraints
+:math:`\\delta^T W \\delta + \\sum_j \\frac{1 - s_j}{s_j} M_{jj} \\mu_j^2` s.t.
+:math:`M_{ii} \\mu_i + s_i \\sum_{j \\ne i} M_{ij} \\mu_j \\ge r_i` for every
+active i, with :math:`M = G W^{-1} G^T`, is added to :math:`\\dot q` (W from
+``joint_weights``, default I). For one pair this is
+:math:`\\delta = W^{-1} g_j r_j / (g_j^T W^{-1} g_j)`, i.e.
+:math:`g_j r_j / \\|g_j\\|^2` for W = I; with every :math:`s = 1` it is the
+W-minimal :math:`\\delta` with :math:`g_i^T \\delta \\ge r_i`. If the constraints
 contradict each other (e.g. opposite gradients: squeezed between two bodies), the
 least-squares :math:`\\delta` over the pairs with :math:`r_i > 0` is used and a warning
 logged.
@@ -156,7 +158,7 @@ class VirtualSurfaceResult(NamedTuple):
 
 
 def smoothstep_blend(d: ArrayLike, d_c: float) -> NDArray[np.float64]:
-    """Blend :math:`s(d)` of the virtual surface (step 1 of the module's formulation).
+    """Blend :math:`s(d)` of the virtual surface (section V; step 1 of the module docstring).
 
     .. math::
 
@@ -267,36 +269,44 @@ def _joint_correction(
     s: NDArray[np.float64],
     remaining: NDArray[np.float64],
     needs: NDArray[np.bool_],
+    w: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Step 5: the joint correction delta = G^T mu of the module docstring."""
+    """Step 5: the joint correction delta = W^-1 G^T mu of the module docstring."""
     ka, n = G.shape
+    w_inv_sqrt = 1.0 / np.sqrt(w)  # (n,)
+    G = G * w_inv_sqrt  # (ka, n) = G W^-1/2: the W metric becomes the Euclidean one
     usable = np.sum(G * G, axis=1) > 1e-24  # a zero gradient cannot be corrected
     if np.any(needs & ~usable):
-        _logger.warning("virtual surface: %d pairs have a zero distance gradient",
-                        int(np.sum(needs & ~usable)))  # fmt: skip
+        count = int(np.sum(needs & ~usable))
+        _logger.warning("virtual surface: %d pairs have a zero distance gradient", count)
     G_u, s_u, r_u = G[usable], s[usable], remaining[usable]
     ku = r_u.size
     if ku == 0:
         return np.zeros(n)
-    M = G_u @ G_u.T  # (ku, ku)
-    # Cost ||G^T mu||^2 + sum_j (1 - s_j)/s_j |g_j|^2 mu_j^2; x = R mu with R^T R = Q turns
-    # it into the least-distance min ||x||.
-    Q = M + np.diag(np.diag(M) * (1.0 - s_u) / s_u)
+    M = G_u @ G_u.T  # (ku, ku) = G W^-1 G^T
+    # Cost delta^T W delta + sum_j (1 - s_j)/s_j M_jj mu_j^2 = mu^T Q mu; x = R mu with
+    # R^T R = Q turns it into the least-distance min ||x||. s is floored only to keep the
+    # (then prohibitive) cost finite.
+    s_cost = np.maximum(s_u, 1e-12)
+    Q = M + np.diag(np.diag(M) * (1.0 - s_cost) / s_cost)
     eps = 1e-12 * max(float(np.trace(M)) / ku, 1e-300)
-    R = np.linalg.cholesky(Q + eps * np.eye(ku)).T  # (ku, ku) upper
-    R_inv = scipy.linalg.solve_triangular(R, np.eye(ku))  # (ku, ku)
-    constraints = np.vstack([_coupled(M, s_u) @ R_inv, R_inv])
-    x = _least_distance(constraints, np.concatenate([r_u, np.zeros(ku)]))
+    try:
+        R = np.linalg.cholesky(Q + eps * np.eye(ku)).T  # (ku, ku) upper
+        R_inv = scipy.linalg.solve_triangular(R, np.eye(ku))  # (ku, ku)
+        constraints = np.vstack([_coupled(M, s_u) @ R_inv, R_inv])
+        x = _least_distance(constraints, np.concatenate([r_u, np.zeros(ku)]))
+    except np.linalg.LinAlgError:
+        x = None
     if x is not None:
         mu = np.maximum(R_inv @ x, 0.0)
-        return G_u.T @ mu
+        return w_inv_sqrt * (G_u.T @ mu)
     needy = needs[usable]
     _logger.warning(
         "virtual surface: contradictory constraints of %d pairs; using a least-squares "
         "joint correction",
         int(np.sum(needy)),
     )
-    return np.linalg.lstsq(G_u[needy], r_u[needy], rcond=None)[0]
+    return w_inv_sqrt * np.linalg.lstsq(G_u[needy], r_u[needy], rcond=None)[0]
 
 
 def _check_inputs(
@@ -373,6 +383,7 @@ def virtual_surface_velocity(
     max_redirect_speed: float = 2.0,
     rows_per_descriptor: int = 3,
     min_redirect_effect: float = 1e-3,
+    joint_weights: ArrayLike | None = None,
 ) -> VirtualSurfaceResult:
     """Virtual-surface CLIK, eq 24: :math:`\\dot q = J^* (\\dot x_r' + K' e)` (+ fallback).
 
@@ -398,6 +409,9 @@ def virtual_surface_velocity(
         rows_per_descriptor: Task rows per descriptor, 3 or 6.
         min_redirect_effect: Smallest :math:`A_{jj}` for which pair j is served by
             redirection rather than the fallback [-].
+        joint_weights: Diagonal of W, shape (n,), entries > 0, for the metric of the
+            joint-space fallback (the hybrid passes its weighting matrix so the
+            fallback, too, spares joints near their limits); None means W = I.
 
     Returns:
         A :class:`VirtualSurfaceResult`.
@@ -419,6 +433,9 @@ def virtual_surface_velocity(
     n, m = J_star.shape
     k = d.shape[0]
     r = rows_per_descriptor
+    w = np.ones(n) if joint_weights is None else np.asarray(joint_weights, dtype=float)
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w <= 0.0):
+        raise ConfigError(f"expected joint_weights of shape ({n},), finite and > 0")
     s = smoothstep_blend(d, d_c) if k else np.zeros(0)  # (k,)
     active = s > 0.0  # (k,)
     if not np.any(active):
@@ -481,7 +498,7 @@ def virtual_surface_velocity(
     remaining = target - (v_n + own + s_act * cross)  # (ka,)
     fallback_act = remaining > _DEFICIT_TOLERANCE * (1.0 + np.abs(target))
     if np.any(fallback_act):
-        qdot = qdot + _joint_correction(G_act, s_act, remaining, fallback_act)
+        qdot = qdot + _joint_correction(G_act, s_act, remaining, fallback_act, w)
 
     correction = np.zeros(k)
     correction[idx] = c_act

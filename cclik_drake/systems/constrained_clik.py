@@ -25,7 +25,7 @@ from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model, task_set
 from cclik_drake.systems.robot_kinematics import RobotKinematics
 
-__all__ = ["ConstrainedClik", "ConstrainedClikConfig"]
+__all__ = ["ConstrainedClik", "ConstrainedClikConfig", "make_constrained_clik"]
 
 _log = logging.getLogger(__name__)
 
@@ -342,8 +342,7 @@ class ConstrainedClik(LeafSystem):
         if m.name == "weighting":
             return m.weighting.influence_distance
         if m.name == "gradient_projection":
-            return getattr(m.gradient_projection, "influence_distance",
-                           m.weighting.influence_distance)
+            return m.gradient_projection.influence_distance
         if m.name == "virtual_surface":
             return m.virtual_surface.critical_distance
         return max(m.weighting.influence_distance, m.hybrid_critical_distance)

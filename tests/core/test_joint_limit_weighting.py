@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from cclik_drake.core.joint_limit_weighting import (
-    GRADIENT_CAP,
     joint_limit_gradient,
     joint_limit_potential,
     joint_limit_weights,
@@ -27,7 +26,10 @@ def test_gradient_matches_central_finite_differences():
         grad = joint_limit_gradient(q, q_min, q_max)
         h = 1e-6
         fd = np.array(
-            [(_H(q + h * e, q_min, q_max) - _H(q - h * e, q_min, q_max)) / (2 * h) for e in np.eye(n)]
+            [
+                (_H(q + h * e, q_min, q_max) - _H(q - h * e, q_min, q_max)) / (2 * h)
+                for e in np.eye(n)
+            ]
         )
         np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6)
         assert joint_limit_potential(q, q_min, q_max) == pytest.approx(_H(q, q_min, q_max))
@@ -40,11 +42,28 @@ def test_gradient_special_cases_are_finite():
     grad = joint_limit_gradient(q, q_min, q_max)
     assert np.all(np.isfinite(grad))
     assert grad[0] == 0.0  # mid-range
-    assert grad[1] == GRADIENT_CAP  # at the upper limit
-    assert grad[2] == -GRADIENT_CAP  # beyond the lower limit
-    assert grad[3] == GRADIENT_CAP  # a hair inside: capped
+    assert grad[1] > 1e11  # at the upper limit: large, positive
+    assert grad[2] < -1e11  # beyond the lower limit: large, negative
+    assert grad[3] == pytest.approx(grad[1])  # a hair inside: as at the limit
     assert grad[4] == 0.0  # continuous joint
     assert grad[5] == 0.0  # one infinite limit
+    assert np.all(np.isfinite(joint_limit_gradient([np.inf, -np.inf], [-1.0, -1.0], [1, 1])))
+
+
+def test_gradient_is_strictly_monotone_through_and_beyond_the_limits():
+    """No plateau: the Delta rule of eq 10 keeps telling 'toward' from 'away'."""
+    q_min, q_max = np.array([-1.0]), np.array([2.0])
+    for qs in (np.linspace(1.5, 2.5, 2001), np.linspace(1.999998, 2.000002, 401)):
+        grads = np.array([joint_limit_gradient([x], q_min, q_max)[0] for x in qs])
+        assert np.all(np.diff(grads) > 0.0)
+    grads_low = np.array(
+        [joint_limit_gradient([x], q_min, q_max)[0] for x in np.linspace(-0.5, -1.5, 2001)]
+    )
+    assert np.all(np.diff(grads_low) < 0.0)
+    # A joint beyond its limit that moves back in is free (w = 1), not frozen.
+    prev = np.abs(joint_limit_gradient([2.2], q_min, q_max))
+    assert joint_limit_weights(joint_limit_gradient([2.1], q_min, q_max), prev)[0] == 1.0
+    assert joint_limit_weights(joint_limit_gradient([2.3], q_min, q_max), prev)[0] > 1e11
 
 
 def test_weights_are_at_least_one_and_grow_toward_a_limit():

@@ -8,6 +8,7 @@ import pytest
 
 from cclik_drake.core.clik import clik_joint_velocity
 from cclik_drake.core.collision_weighting import collision_gradient
+from cclik_drake.core.joint_limit_weighting import joint_limit_gradient, joint_limit_weights
 from cclik_drake.core.methods import (
     METHOD_NAMES,
     MethodConfig,
@@ -136,7 +137,9 @@ def test_weighting_uses_eqs_21_to_23_and_the_influence_distance():
     config = MethodConfig(name="weighting")
     config.weighting.use_joint_limits = False
     result = clik_step(config, inp, None)
-    grads = [collision_gradient(d, g) for d, g in zip(inp.pair_distance, inp.pair_gradient)]
+    grads = [
+        collision_gradient(d, g) for d, g in zip(inp.pair_distance, inp.pair_gradient, strict=True)
+    ]
     w_col = (1.0 + np.abs(grads[0]) + 1.0 + np.abs(grads[1]) + 4.0) / 6.0  # 0.5 m: culled
     a = 1.0 / 7.0
     np.testing.assert_allclose(result.w, a * 1.0 + (1.0 - a) * w_col, rtol=1e-12)
@@ -148,45 +151,42 @@ def test_pair_history_is_keyed_by_identity():
     config = MethodConfig(name="weighting")
     first = _random_input(3, distances=(0.03, 0.04), keys=("hand-torso", "hand-head"))
     r1 = clik_step(config, first, None)
-    # The same pairs, moved apart, listed in the other order: both are "moving away".
-    swapped = first._replace(
-        pair_keys=("hand-head", "hand-torso"),
-        pair_distance=np.array([0.045, 0.035]),
-        pair_gradient=first.pair_gradient[::-1],
-        pair_normal=first.pair_normal[::-1],
-        pair_targets=first.pair_targets[::-1],
+    a = 1.0 / (first.num_checked_pairs + 1)
+    # The same pairs moved apart: both "moving away", so every W_COL_j is the identity...
+    apart = first._replace(pair_distance=np.array([0.035, 0.045]))
+    r2 = clik_step(config, apart, r1.history)
+    np.testing.assert_allclose(r2.w, a * _jl_weights(r1, apart) + (1 - a), rtol=1e-12)
+    # ... also when they are listed in the other order.
+    swapped = apart._replace(
+        pair_keys=apart.pair_keys[::-1],
+        pair_distance=apart.pair_distance[::-1],
+        pair_gradient=apart.pair_gradient[::-1],
+        pair_normal=apart.pair_normal[::-1],
+        pair_targets=apart.pair_targets[::-1],
     )
-    r2 = clik_step(config, swapped, r1.history)
-    w_jl = clik_step(config._replace() if False else config, swapped._replace(
-        pair_keys=(), pair_distance=np.zeros(0), pair_gradient=np.zeros((0, 14)),
-        pair_normal=np.zeros((0, 3)), pair_targets=[]), r1.history).w  # fmt: skip
-    a = 1.0 / (swapped.num_checked_pairs + 1)
-    # Moving away from both pairs: every W_COL_j is the identity.
-    np.testing.assert_allclose(r2.w, a * _jl_weights(r1, swapped) + (1 - a), rtol=1e-12)
-    assert np.all(w_jl >= 1.0)
-    # A pair that disappears and reappears has no history: weighted again.
-    gone = swapped._replace(
+    np.testing.assert_array_equal(clik_step(config, swapped, r1.history).w, r2.w)
+    # A pair that disappears and reappears has no history: weighted again, even though
+    # it is farther away (|grad P| smaller) than when last seen.
+    gone = apart._replace(
         pair_keys=("hand-head",),
         pair_distance=np.array([0.05]),
-        pair_gradient=swapped.pair_gradient[:1],
-        pair_normal=swapped.pair_normal[:1],
-        pair_targets=swapped.pair_targets[:1],
+        pair_gradient=apart.pair_gradient[1:],
+        pair_normal=apart.pair_normal[1:],
+        pair_targets=apart.pair_targets[1:],
     )
     r3 = clik_step(config, gone, r2.history)
     assert set(r3.history.prev_abs_grad_P) == {"hand-head"}
-    back = swapped._replace(pair_distance=np.array([0.06, 0.04]))  # torso pair moving away
+    back = apart._replace(pair_distance=np.array([0.04, 0.06]))
     r4 = clik_step(config, back, r3.history)
-    grad_torso = collision_gradient(0.04, swapped.pair_gradient[1])
-    expected_col = (1.0 + (1.0 + np.abs(grad_torso)) + (swapped.num_checked_pairs - 2)) / (
-        swapped.num_checked_pairs
-    )
-    np.testing.assert_allclose(r4.w, a * _jl_weights(r3, back) + (1 - a) * expected_col)
+    grad_torso = collision_gradient(0.04, apart.pair_gradient[0])
+    w_col = (1.0 + np.abs(grad_torso) + 1.0 + (apart.num_checked_pairs - 2)) / (
+        apart.num_checked_pairs
+    )  # hand-head keeps moving away: identity
+    np.testing.assert_allclose(r4.w, a * _jl_weights(r3, back) + (1 - a) * w_col, rtol=1e-12)
 
 
 def _jl_weights(prev_result, inp):
-    """W_JL of ``inp`` given the previous step (independent of clik_step's W_COL)."""
-    from cclik_drake.core.joint_limit_weighting import joint_limit_gradient, joint_limit_weights
-
+    """W_JL of ``inp`` given the previous step's history."""
     grad = joint_limit_gradient(inp.q, inp.q_min, inp.q_max)
     return joint_limit_weights(grad, prev_result.history.prev_abs_grad_H)
 

@@ -125,9 +125,7 @@ def test_no_approaching_normal_velocity_inside_half_the_critical_distance(
         x_dot_ref *= 3.0  # fast reference motion
         d = rng.uniform(-0.01, D_C / 2, k)
         d[: k // 2] = rng.uniform(D_C / 2, 1.5 * D_C, k // 2)  # some pairs farther out
-        res = _run(
-            J_star, x_dot_ref, error, gains, d, G, normals, targets, restoring_rate=KAPPA
-        )
+        res = _run(J_star, x_dot_ref, error, gains, d, G, normals, targets, restoring_rate=KAPPA)
         v_normal = G @ res.qdot
         inner = d <= D_C / 2
         assert np.all(v_normal[inner] >= -1e-9)
@@ -237,3 +235,23 @@ def test_rejects_bad_inputs():
         )
     with pytest.raises(ConfigError, match="pairs"):
         _run(J_star, x_dot_ref, error, gains, [0.01, 0.02], G, normals, [[], []])
+
+
+def test_single_pair_fallback_is_the_minimal_joint_correction():
+    """No redirect target: delta = W^-1 g r / (g^T W^-1 g) (W = I: g r / |g|^2)."""
+    rng = np.random.default_rng(9)
+    J, J_star, x_dot_ref, error, gains, G, normals, _ = _instance(rng, 12, 14, 1)
+    d = 0.01
+    nominal = J_star @ (x_dot_ref + gains * error)
+    r = KAPPA * (D_C / 2 - d) - G[0] @ nominal
+    assert r > 0.0
+    res = _run(J_star, x_dot_ref, error, gains, [d], G, normals, [[]])
+    assert res.used_fallback[0]
+    np.testing.assert_allclose(res.qdot, nominal + G[0] * r / (G[0] @ G[0]), rtol=1e-10)
+    w = np.ones(14)
+    w[0] = 1e8  # e.g. a joint at its limit in the hybrid
+    res_w = _run(J_star, x_dot_ref, error, gains, [d], G, normals, [[]], joint_weights=w)
+    g_w = G[0] / w
+    np.testing.assert_allclose(res_w.qdot, nominal + g_w * r / (G[0] @ g_w), rtol=1e-10)
+    assert abs(res_w.qdot[0] - nominal[0]) < 1e-6 * abs(res.qdot[0] - nominal[0])
+    assert G[0] @ res_w.qdot == pytest.approx(KAPPA * (D_C / 2 - d), rel=1e-10)
