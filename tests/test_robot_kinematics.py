@@ -8,7 +8,6 @@ import pytest
 from cclik_drake.model import TASK_SETS, load_robot_model
 from cclik_drake.systems.robot_kinematics import RobotKinematics
 
-
 # Collision geometries of the model that are spheres.
 _SPHERE_GEOMETRIES = {"hand"}
 
