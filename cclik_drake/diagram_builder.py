@@ -15,6 +15,7 @@ import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     ConstantVectorSource,
@@ -24,7 +25,7 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from cclik_drake.exceptions import ModelError
+from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
 from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.scenario import Scenario, resolve_model_path
@@ -96,6 +97,27 @@ def _actuator_selector(plant: MultibodyPlant) -> np.ndarray:
     S[:nu, :n] = B.T
     S[nu:, n:] = B.T
     return S
+
+
+def _scale_controller_gains(plant: MultibodyPlant, scale: float) -> None:
+    """Multiply the PD gains (p and d) of every actuator with a controller by ``scale``.
+
+    Must run before ``plant.Finalize()``; the gains come from the model's
+    ``drake:controller_gains``.
+
+    Raises:
+        ConfigError: ``scale`` is not a positive finite number.
+    """
+    if not np.isfinite(scale) or scale <= 0:
+        raise ConfigError(f"servo.gain_scale must be a positive number, got {scale}")
+    if scale == 1.0:
+        return
+    for index in plant.GetJointActuatorIndices():
+        actuator = plant.get_joint_actuator(index)
+        if actuator.has_controller():
+            gains = actuator.get_controller_gains()
+            actuator.set_controller_gains(PdControllerGains(p=scale * gains.p,
+                                                            d=scale * gains.d))
 
 
 def _add_display_geometry(builder: DiagramBuilder, model_path, obstacles) -> SceneGraph:
@@ -176,8 +198,11 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     if scenario.servo.enabled:
         servo_robot = add_robot_model(builder, model_path=model_path,
                                       time_step=scenario.servo.time_step,
-                                      obstacles=scenario.obstacles)
+                                      obstacles=scenario.obstacles, finalize=False)
         plant = servo_robot.plant
+        _scale_controller_gains(plant, scenario.servo.gain_scale)
+        plant.Finalize()
+        servo_robot.validate()
         plant.set_name("servo_plant")
         if servo_robot.joint_names != clik_robot.joint_names:
             raise ModelError("servo plant joint order differs from the controller's")

@@ -1,6 +1,5 @@
 """Scenario dataclasses: everything a diagram needs, loadable from YAML with pydrake."""
 
-from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field

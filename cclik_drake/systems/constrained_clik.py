@@ -1,7 +1,6 @@
 """The constrained CLIK as a Drake ``LeafSystem`` (eqs 7-8 with the weighting of eqs 9-23,
 the virtual surface of eq 24, and the baselines)."""
 
-from __future__ import annotations
 
 import logging
 import time
