@@ -22,6 +22,7 @@ key                           shape           meaning
 ``params``                    ()              JSON object of every parameter used
 ``q_measured``                (N, nq)         optional (servo runs): measured positions [rad]
 ``pair_distance_measured``    (N, np)         optional (servo runs): distances from it [m]
+``x_measured``                (N, nt, 3)      optional (servo runs): task positions from it [m]
 ``q_lower``, ``q_upper``      (nq,)           optional: joint position limits [rad]
 ``w_diag``                    (N, nq)         optional: diagonal of the weighting matrix W
 ``clamp_count``               (N,)            optional: number of clamped joints (int)
@@ -57,6 +58,7 @@ __all__ = [
     "RunRecord",
     "RunRecordError",
     "RunSummary",
+    "ServoTracking",
     "format_summary",
     "load_records",
     "summarize",
@@ -84,6 +86,7 @@ REQUIRED_KEYS: tuple[str, ...] = (
 OPTIONAL_KEYS: tuple[str, ...] = (
     "q_measured",
     "pair_distance_measured",
+    "x_measured",
     "q_lower",
     "q_upper",
     "w_diag",
@@ -94,7 +97,8 @@ OPTIONAL_KEYS: tuple[str, ...] = (
 _NAME_KEYS = ("joint_names", "task_names", "pair_names")
 _STRING_KEYS = ("method", "model_path", "motion_path")
 _FLOAT_KEYS = ("t", "q", "x_ref", "x", "pair_distance", "step_time_s",
-               "q_measured", "pair_distance_measured", "q_lower", "q_upper", "w_diag")
+               "q_measured", "pair_distance_measured", "x_measured", "q_lower", "q_upper",
+               "w_diag")
 
 # Tolerance above which a joint position counts as outside its limits [rad].
 _LIMIT_TOLERANCE = 1e-9
@@ -150,6 +154,7 @@ class RunRecord:
         params: Every parameter used (JSON-serialisable).
         q_measured: Optional measured joint positions (servo runs), shape (N, nq) [rad].
         pair_distance_measured: Optional distances at ``q_measured``, shape (N, np) [m].
+        x_measured: Optional task positions at ``q_measured``, shape (N, nt, 3) [m].
         q_lower: Optional lower joint limits, shape (nq,) [rad].
         q_upper: Optional upper joint limits, shape (nq,) [rad].
         w_diag: Optional diagonal of the weighting matrix per frame, shape (N, nq).
@@ -171,6 +176,7 @@ class RunRecord:
     params: dict[str, Any] = field(default_factory=dict)
     q_measured: np.ndarray | None = None
     pair_distance_measured: np.ndarray | None = None
+    x_measured: np.ndarray | None = None
     q_lower: np.ndarray | None = None
     q_upper: np.ndarray | None = None
     w_diag: np.ndarray | None = None
@@ -276,6 +282,8 @@ class RunRecord:
             self._check_shape("q_measured", (n, nq))
         if self.pair_distance_measured is not None:
             self._check_shape("pair_distance_measured", (n, npairs))
+        if self.x_measured is not None:
+            self._check_shape("x_measured", (n, len(self.task_names), 3))
         if (self.q_lower is None) != (self.q_upper is None):
             missing = "q_upper" if self.q_upper is None else "q_lower"
             raise RunRecordError(missing, "q_lower and q_upper must be given together")
@@ -478,6 +486,7 @@ class RunSummary(NamedTuple):
             ``inf`` when no step time was recorded).
         measured: The penetration numbers of ``pair_distance_measured`` (servo runs), or
             ``None``.
+        servo_tracking: Commanded vs measured tracking error (servo runs), or ``None``.
     """
 
     method: str
@@ -498,6 +507,42 @@ class RunSummary(NamedTuple):
     step_time_p99: float
     real_time_factor: float
     measured: DistanceSummary | None
+    servo_tracking: ServoTracking | None = None
+
+
+class ServoTracking(NamedTuple):
+    """How closely the simulated servos follow the commanded joints.
+
+    Attributes:
+        joint_rms: RMS over frames and joints of ``q_measured − q`` [rad].
+        joint_max: Largest ``|q_measured − q|`` [rad].
+        joint_max_name: Joint attaining ``joint_max``.
+        cartesian_rms: RMS over frames and descriptors of ``|x_measured − x|`` [m]
+            (NaN without ``x_measured``).
+        cartesian_max: Largest ``|x_measured − x|`` [m] (NaN without ``x_measured``).
+    """
+
+    joint_rms: float
+    joint_max: float
+    joint_max_name: str
+    cartesian_rms: float
+    cartesian_max: float
+
+
+def _servo_tracking(record: RunRecord) -> ServoTracking | None:
+    if record.q_measured is None or record.num_frames == 0 or record.q.shape[1] == 0:
+        return None
+    err = np.abs(record.q_measured - record.q)  # (N, nq)
+    flat = int(np.argmax(err))
+    cart_rms = cart_max = math.nan
+    if record.x_measured is not None and record.x.size:
+        dev = np.linalg.norm(record.x_measured - record.x, axis=-1)  # (N, nt)
+        cart_rms = float(np.sqrt(np.mean(dev ** 2)))
+        cart_max = float(dev.max())
+    return ServoTracking(joint_rms=float(np.sqrt(np.mean(err ** 2))),
+                         joint_max=float(err.flat[flat]),
+                         joint_max_name=str(record.joint_names[flat % err.shape[1]]),
+                         cartesian_rms=cart_rms, cartesian_max=cart_max)
 
 
 def _distance_summary(t: np.ndarray, d: np.ndarray, pair_names: np.ndarray) -> DistanceSummary:
@@ -579,6 +624,7 @@ def summarize(record: RunRecord) -> RunSummary:
         step_time_p99=float(np.percentile(steps, 99)),
         real_time_factor=rtf,
         measured=measured,
+        servo_tracking=_servo_tracking(record),
     )
 
 
@@ -608,6 +654,14 @@ def format_summary(summary: RunSummary) -> str:
     parts.append(_format_distance("Commanded pose: ", commanded, summary.frames))
     if summary.measured is not None:
         parts.append(_format_distance("Measured pose: ", summary.measured, summary.frames))
+    servo = summary.servo_tracking
+    if servo is not None:
+        text = (f"Servo tracking error: joints RMS {servo.joint_rms:.4f} rad, max "
+                f"{servo.joint_max:.4f} rad ({servo.joint_max_name})")
+        if math.isfinite(servo.cartesian_rms):
+            text += (f"; descriptors RMS {100.0 * servo.cartesian_rms:.2f} cm, max "
+                     f"{100.0 * servo.cartesian_max:.2f} cm")
+        parts.append(text + ".")
     if summary.rms_deviation_by_task:
         worst = max(summary.rms_deviation_by_task.items(), key=lambda kv: kv[1])
         parts.append(f"RMS task deviation {100.0 * summary.rms_deviation:.2f} cm overall "

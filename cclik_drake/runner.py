@@ -33,7 +33,7 @@ from cclik_drake.scenario import (
     resolve_motion_path,
     scenario_to_dict,
 )
-from cclik_drake.systems.constrained_clik import ConstrainedClik
+from cclik_drake.systems.controllers import make_controller
 
 __all__ = ["ScenarioRun", "load_motion_clip", "make_scenario_reference", "run_scenario"]
 
@@ -92,14 +92,14 @@ def make_scenario_reference(scenario: Scenario, robot: RobotModel,
 
 
 def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory) -> np.ndarray:
-    robot_diagram, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
-                                            obstacles=scenario.obstacles)
     config = scenario.clik
     if config.feedback_from_measured:
         from dataclasses import replace
 
         config = replace(config, feedback_from_measured=False)
-    clik = ConstrainedClik(robot_diagram=robot_diagram, robot=robot, config=config)
+    # The scenario's own controller (ConstrainedClik, or DrakeDiffIk for drake_diffik).
+    clik = make_controller(config=config, model_path=resolve_model_path(scenario.model),
+                           obstacles=scenario.obstacles)
     return settle_initial_pose(clik, reference, scenario.reference.settle_time)
 
 
@@ -204,6 +204,7 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
         n = robot.plant.num_positions()
         extra["q_measured"] = series["state_measured"][:, :n]
         extra["pair_distance_measured"] = series["pair_distance_measured"]
+        extra["x_measured"] = series["x_measured"].reshape(-1, nt, 3)
     return RunRecord(
         t=t, q=q, joint_names=np.array(robot.joint_names),
         task_names=np.array(handles.clik.task_names),

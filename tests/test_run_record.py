@@ -33,6 +33,7 @@ def make_record(n: int = 50, *, optional: bool = True, seed: int = 0) -> RunReco
         extras = dict(
             q_measured=q + 1e-3,
             pair_distance_measured=d - 1e-3,
+            x_measured=x + 2e-3,
             q_lower=-np.ones(nq),
             q_upper=np.ones(nq),
             w_diag=np.ones((n, nq)),
@@ -330,3 +331,16 @@ def test_single_frame_record(tmp_path: Path) -> None:
     record.save(tmp_path / "RUN.npz")
     s = summarize(RunRecord.load(tmp_path / "RUN.npz"))
     assert s.frames == 1 and s.duration == 0.0 and s.peak_qdot == 0.0
+
+
+def test_servo_tracking_summary_by_hand() -> None:
+    record = make_record()
+    servo = summarize(record).servo_tracking
+    assert servo is not None
+    assert servo.joint_rms == pytest.approx(1e-3)
+    assert servo.joint_max == pytest.approx(1e-3)
+    # x_measured = x + 2e-3 in each coordinate: |dev| = 2e-3·√3 everywhere.
+    assert servo.cartesian_rms == pytest.approx(2e-3 * np.sqrt(3))
+    assert servo.cartesian_max == pytest.approx(2e-3 * np.sqrt(3))
+    assert "Servo tracking error" in format_summary(summarize(record))
+    assert summarize(make_record(optional=False)).servo_tracking is None
