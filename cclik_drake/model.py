@@ -53,6 +53,7 @@ from pydrake.multibody.tree import FixedOffsetFrame, Frame, ModelInstanceIndex
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from cclik_drake.exceptions import ConfigError, ModelError
+from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.paths import DEFAULT_MODEL_PATH
 
 __all__ = [
@@ -71,16 +72,7 @@ __all__ = [
 
 _logger = logging.getLogger(__name__)
 
-DESCRIPTOR_NAMES: tuple[str, ...] = (
-    "waist",
-    "neck",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-)
+DESCRIPTOR_NAMES: tuple[str, ...] = DESCRIPTORS
 """The eight upper-body task descriptors of the paper (Fig. 2), in a fixed order."""
 
 TASK_SETS: dict[int, tuple[str, ...]] = {

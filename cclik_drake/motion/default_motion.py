@@ -58,22 +58,14 @@ from scipy.interpolate import PchipInterpolator
 
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.motion.clip import MotionClip
+from cclik_drake.motion.descriptors import DESCRIPTORS
 
 __all__ = ["DEFAULT_MOTION_NAME", "JOINT_NAMES", "PARENTS", "default_motion_clip"]
 
 DEFAULT_MOTION_NAME = "default"
 """Name under which the embedded motion is selected (``--motion default``)."""
 
-JOINT_NAMES: tuple[str, ...] = (
-    "waist",
-    "neck",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-)
+JOINT_NAMES: tuple[str, ...] = DESCRIPTORS
 """The eight upper-body descriptors (paper Fig 2), in clip order."""
 
 PARENTS: tuple[int, ...] = (-1, 0, 1, 1, 2, 3, 4, 5)
