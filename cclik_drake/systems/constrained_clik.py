@@ -2,6 +2,7 @@
 the virtual surface of eq 24, and the baselines)."""
 
 
+import dataclasses
 import logging
 import time
 from collections.abc import Sequence
@@ -19,12 +20,29 @@ from pydrake.systems.framework import (
 )
 
 from cclik_drake.core.clik import limit_joint_velocity
-from cclik_drake.core.methods import MethodConfig, StepHistory, StepInput, clik_step
+from cclik_drake.core.methods import (
+    METHOD_NAMES,
+    MethodConfig,
+    StepHistory,
+    StepInput,
+    clik_step,
+)
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model, task_set
+from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK, DrakeDiffIkConfig
 from cclik_drake.systems.robot_kinematics import RobotKinematics
 
-__all__ = ["ConstrainedClik", "ConstrainedClikConfig", "make_constrained_clik"]
+__all__ = [
+    "ALL_METHOD_NAMES",
+    "ConstrainedClik",
+    "ConstrainedClikConfig",
+    "make_constrained_clik",
+]
+
+#: Every valid ``clik.method.name``: the core methods (:data:`METHOD_NAMES`, run by
+#: :class:`ConstrainedClik`) and ``"drake_diffik"`` (Drake's differential IK, run by
+#: :class:`cclik_drake.systems.drake_diffik.DrakeDiffIk`).
+ALL_METHOD_NAMES: tuple[str, ...] = (*METHOD_NAMES, DRAKE_DIFFIK)
 
 _log = logging.getLogger(__name__)
 
@@ -40,8 +58,11 @@ class ConstrainedClikConfig:
     # Explicit descriptor names; overrides num_tasks when non-empty.
     task_names: list[str] = field(default_factory=list)
     # The method and its parameters (clik, weighting, gradient_projection,
-    # virtual_surface, hybrid).
+    # virtual_surface, hybrid, or drake_diffik: Drake's differential IK, which uses
+    # method.clik.gains and the drake_diffik recipe below).
     method: MethodConfig = field(default_factory=MethodConfig)
+    # Recipe of Drake's DifferentialInverseKinematicsSystem (method "drake_diffik" only).
+    drake_diffik: DrakeDiffIkConfig = field(default_factory=DrakeDiffIkConfig)
     # Per-descriptor feedback gain overrides [1/s], descriptor name -> gain; the default
     # gain is method.clik.gains.
     task_gains: dict[str, float] = field(default_factory=dict)
@@ -72,7 +93,15 @@ class ConstrainedClikConfig:
         for name, gain in self.task_gains.items():
             if not np.isfinite(gain) or gain < 0:
                 raise ConfigError(f"clik.task_gains[{name}] must be >= 0, got {gain}")
-        self.method.validate()
+        if self.method.name not in ALL_METHOD_NAMES:
+            raise ConfigError(f"unknown method name {self.method.name!r}; expected one of "
+                              f"{', '.join(ALL_METHOD_NAMES)}")
+        if self.method.name == DRAKE_DIFFIK:
+            # Its gains come from method.clik; validate the shared parameters as well.
+            dataclasses.replace(self.method, name=METHOD_NAMES[0]).validate()
+            self.drake_diffik.validate()
+        else:
+            self.method.validate()
 
 
 def _redirect_targets(robot: RobotModel, task_names: Sequence[str]) -> list[list[tuple]]:
@@ -202,6 +231,9 @@ class ConstrainedClik(LeafSystem):
         super().__init__()
         self._config = config or ConstrainedClikConfig()
         self._config.validate()
+        if self._config.method.name == DRAKE_DIFFIK:
+            raise ConfigError("method 'drake_diffik' runs in cclik_drake.systems.drake_diffik."
+                              "DrakeDiffIk, not ConstrainedClik (make_controller picks it)")
         self._robot = robot
         self._task_names = self._config.resolved_task_names()
         self._kin = RobotKinematics(robot_diagram, robot, self._task_names)
@@ -219,6 +251,7 @@ class ConstrainedClik(LeafSystem):
         self._q_upper = np.asarray(robot.q_upper, dtype=float)
         self._targets = _redirect_targets(robot, self._task_names)
         self._pair_keys = tuple(pair.name for pair in robot.collision_pairs)
+        self._pair_index = {key: j for j, key in enumerate(self._pair_keys)}
         self._jacobian_distance = self._influence_distance()
         q0 = np.asarray(robot.q_neutral if q_initial is None else q_initial, dtype=float)
         if q0.shape != (n,) or not np.all(np.isfinite(q0)):
@@ -231,8 +264,11 @@ class ConstrainedClik(LeafSystem):
         self._weights_index = self.DeclareDiscreteState(np.ones(n))
         self._error_index = self.DeclareDiscreteState(3 * nt)
         self._counters_index = self.DeclareDiscreteState(4)
-        self._history_index = self.DeclareAbstractState(
-            AbstractValue.Make(StepHistory(prev_abs_grad_H=None, prev_abs_grad_P={})))
+        # The Δ-rule history of eqs 10 and 16 as discrete state (cheap to copy, unlike an
+        # abstract Python value): [valid flag, |∂H/∂q| (n)] and, per checked pair,
+        # [valid flag, |∂P_j/∂q| (n)].
+        self._history_H_index = self.DeclareDiscreteState(1 + n)
+        self._history_P_index = self.DeclareDiscreteState(self._np * (1 + n))
 
         self._reference_position = self.DeclareVectorInputPort("reference_position", 3 * nt)
         self._reference_velocity = self.DeclareVectorInputPort("reference_velocity", 3 * nt)
@@ -351,6 +387,28 @@ class ConstrainedClik(LeafSystem):
         q = context.get_discrete_state(self._q_index).get_value()
         self._kin.set_positions(robot_context, q)
 
+    def _read_history(self, context: Context) -> StepHistory:
+        """The per-pair Δ-rule history (keyed by pair name) from the discrete state."""
+        n = self._n
+        h = context.get_discrete_state(self._history_H_index).get_value()
+        P = context.get_discrete_state(self._history_P_index).get_value().reshape(-1, 1 + n)
+        return StepHistory(
+            prev_abs_grad_H=h[1:].copy() if h[0] > 0 else None,
+            prev_abs_grad_P={self._pair_keys[j]: P[j, 1:].copy()
+                             for j in np.flatnonzero(P[:, 0] > 0)})
+
+    def _write_history(self, state: State, history: StepHistory) -> None:
+        n = self._n
+        h = np.zeros(1 + n)
+        if history.prev_abs_grad_H is not None:
+            h[0], h[1:] = 1.0, history.prev_abs_grad_H
+        P = np.zeros((self._np, 1 + n))
+        for key, grad in history.prev_abs_grad_P.items():
+            j = self._pair_index[key]
+            P[j, 0], P[j, 1:] = 1.0, grad
+        state.get_mutable_discrete_state(self._history_H_index).SetFromVector(h)
+        state.get_mutable_discrete_state(self._history_P_index).SetFromVector(P.reshape(-1))
+
     def _calc_measured_context(self, context: Context, value: AbstractValue) -> None:
         q = self._measured_state.Eval(context)[:self._n]
         self._kin.set_positions(value.get_mutable_value(), q)
@@ -373,7 +431,7 @@ class ConstrainedClik(LeafSystem):
         x_ref = np.asarray(self._reference_position.Eval(context), dtype=float)
         x_dot_ref = np.asarray(self._reference_velocity.Eval(context), dtype=float)
         counters = context.get_discrete_state(self._counters_index).get_value().copy()
-        history = context.get_abstract_state(self._history_index).get_value()
+        history = self._read_history(context)
 
         tasks = self._kin.task_kinematics(robot_context)
         error = x_ref - tasks.p_W.reshape(-1)
@@ -414,7 +472,7 @@ class ConstrainedClik(LeafSystem):
         state.get_mutable_discrete_state(self._weights_index).SetFromVector(w)
         state.get_mutable_discrete_state(self._error_index).SetFromVector(error)
         state.get_mutable_discrete_state(self._counters_index).SetFromVector(counters)
-        state.get_mutable_abstract_state(self._history_index).set_value(new_history)
+        self._write_history(state, new_history)
 
 
 def make_constrained_clik(*, model_path=None, obstacles=(), config=None,
