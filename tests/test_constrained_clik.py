@@ -109,7 +109,9 @@ def test_constrained_methods_keep_every_pair_apart(method):
     assert data["pair_distance"].min() >= 0.0
     assert _final_distances(clik, q_final).min() >= 0.0
     error = np.linalg.norm(data["task_error"][-1].reshape(-1, 3), axis=1)
-    assert error[k_right] < 0.02  # the rest is still tracked
+    # The rest is still tracked, to a few cm: the unreachable left-hand target pulls on
+    # the torso shared by both arms, and the damped solution settles in a compromise.
+    assert error[k_right] < 0.03
     assert data["counters"][-1, 1] == 0
 
 

@@ -12,6 +12,7 @@ from cclik_drake.core.clik import (
     limit_joint_velocity,
     orientation_error,
     position_error,
+    saturate_joint_velocity,
     stack_task_command,
 )
 from cclik_drake.core.collision_weighting import (
@@ -92,6 +93,7 @@ __all__ = [
     "joint_limit_potential",
     "joint_limit_weights",
     "limit_joint_velocity",
+    "saturate_joint_velocity",
     "modified_reference_position",
     "orientation_error",
     "position_error",

@@ -16,6 +16,7 @@ __all__ = [
     "limit_joint_velocity",
     "orientation_error",
     "position_error",
+    "saturate_joint_velocity",
     "stack_task_command",
 ]
 
@@ -241,3 +242,71 @@ def limit_joint_velocity(qdot: ArrayLike, qdot_max: ArrayLike) -> tuple[NDArray[
         return qdot.copy(), 1.0
     scale = float(np.min(qdot_max[over] / speed[over]))
     return qdot * scale, scale
+
+
+def saturate_joint_velocity(
+    J: ArrayLike,
+    w: ArrayLike | None,
+    damping: float,
+    v: ArrayLike,
+    qdot: ArrayLike,
+    qdot_max: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    r"""Joint-velocity limits by saturating joints and re-solving the task with the rest.
+
+    A simplified saturation-in-the-null-space scheme (Flacco, De Luca, Khatib 2012, without
+    task scaling): every joint whose speed exceeds its limit is fixed at the limit, and
+    eq 7 is solved again for the remaining (free) joints with the same weights and
+    damping,
+
+    .. math::
+
+        \dot q_F = J^*_F (v - J_S \dot q_S), \qquad
+        \dot q_S = \operatorname{sign}(\dot q_S)\, \dot q_{max,S},
+
+    repeating until no free joint exceeds its limit (at most n rounds). Unlike the uniform
+    scaling of :func:`limit_joint_velocity`, the unsaturated joints keep tracking the task at
+    full speed, so a single fast joint no longer slows the whole motion. A final uniform
+    scaling guarantees the limits if the rounds run out, and the uniformly scaled
+    velocity is returned instead when it has the smaller task residual
+    :math:`\|J \dot q - v\|` (greedy saturation is not optimal). Not in the paper (which
+    has no velocity limits).
+
+    Args:
+        J: Task Jacobian, shape (m, n).
+        w: Diagonal of W, shape (n,) (None: identity).
+        damping: Damping λ of eq 8 [-].
+        v: Task command ``ẋ_r + K e``, shape (m,).
+        qdot: The unconstrained solution ``J* v``, shape (n,) [rad/s].
+        qdot_max: Speed limits, shape (n,), each > 0 (inf = unlimited) [rad/s].
+
+    Returns:
+        ``(qdot_limited, saturated)``: the limited velocity (n,) and which joints were
+        saturated (n,).
+    """
+    J = np.asarray(J, dtype=float)
+    v = np.asarray(v, dtype=float)
+    out = np.asarray(qdot, dtype=float).copy()
+    qdot_max = np.asarray(qdot_max, dtype=float)
+    n = out.shape[0]
+    w_all = np.ones(n) if w is None else np.asarray(w, dtype=float)
+    saturated = np.zeros(n, dtype=bool)
+    if not np.all(np.isfinite(out)):
+        return np.zeros(n), saturated
+    for _ in range(n):
+        over = ~saturated & (np.abs(out) > qdot_max)
+        if not np.any(over):
+            break
+        saturated |= over
+        out[over] = np.sign(out[over]) * qdot_max[over]
+        free = ~saturated
+        if not np.any(free):
+            break
+        residual = v - J[:, saturated] @ out[saturated]
+        out[free] = solve_weighted_damped(J[:, free], w_all[free], damping, residual)
+    out, _ = limit_joint_velocity(out, qdot_max)
+    # Greedy saturation is not optimal: keep the uniform scaling when it tracks better.
+    uniform, _ = limit_joint_velocity(qdot, qdot_max)
+    if np.linalg.norm(J @ uniform - v) < np.linalg.norm(J @ out - v):
+        return uniform, np.zeros(n, dtype=bool)
+    return out, saturated

@@ -12,7 +12,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from cclik_drake.core.clik import stack_task_command
+from cclik_drake.core.clik import (
+    limit_joint_velocity,
+    saturate_joint_velocity,
+    stack_task_command,
+)
 from cclik_drake.core.collision_weighting import (
     DEFAULT_DISTANCE_FLOOR,
     MAX_WEIGHT,
@@ -281,6 +285,9 @@ class StepInput(NamedTuple):
     dt: float
     #: Task rows per descriptor, 3 (positions) or 6 ([omega; p] per eq 2).
     rows_per_descriptor: int = 3
+    #: Joint speed limits, shape (n,) [rad/s or m/s] (inf = unlimited), or None (no limit);
+    #: see :func:`_apply_velocity_limit`.
+    qdot_max: NDArray[np.float64] | None = None
 
 
 class StepHistory(NamedTuple):
@@ -481,6 +488,7 @@ def clik_step(
     try:
         with np.errstate(all="ignore"):
             result = _solve(config, x, inp, history)
+            result = _apply_velocity_limit(config, x, inp, result)
     except (np.linalg.LinAlgError, FloatingPointError, RuntimeError) as err:
         _logger.warning(
             "clik_step: %s failed (%s); commanding zero joint velocity", config.name, err
@@ -493,6 +501,40 @@ def clik_step(
         )
         return _zero_result(inp, history, lam0)
     return result
+
+
+def _apply_velocity_limit(
+    config: MethodConfig, x: _Checked, inp: StepInput, result: StepResult
+) -> StepResult:
+    """Joint-velocity limits (not in the paper) that keep the constraint guarantees.
+
+    For clik, weighting, virtual_surface and hybrid the over-limit joints are saturated
+    and the task is re-solved with the others (:func:`saturate_joint_velocity`, same W and
+    λ, with the task command the method used, including the virtual surface's redirected
+    reference and reduced gains). The virtual surface's guarantee is kept: if the
+    saturated velocity would let any pair below d_c approach faster than the uniformly
+    scaled solution does, the uniformly scaled one (:func:`limit_joint_velocity`, which
+    preserves every pair's sign of approach) is used instead; it is also used for
+    gradient projection and when the joint-space fallback was needed.
+    """
+    if inp.qdot_max is None:
+        return result
+    qdot_max = np.asarray(inp.qdot_max, dtype=float)
+    if np.all(np.abs(result.qdot) <= qdot_max):
+        return result
+    uniform, _ = limit_joint_velocity(result.qdot, qdot_max)
+    if config.name == "gradient_projection" or result.fallback_used:
+        return result._replace(qdot=uniform)
+    v = result.x_dot_ref_used + result.gain_scale * x.gains * x.error  # (m,)
+    saturated, _ = saturate_joint_velocity(x.J, result.w, result.damping, v, result.qdot,
+                                           qdot_max)
+    if config.name in ("virtual_surface", "hybrid") and x.d.size:
+        d_c = (config.virtual_surface.critical_distance if config.name == "virtual_surface"
+               else config.hybrid_critical_distance)
+        G = x.G[x.d < d_c]  # (k_active, n)
+        if G.size and np.any(G @ saturated < np.minimum(0.0, G @ uniform) - 1e-12):
+            return result._replace(qdot=uniform)
+    return result._replace(qdot=saturated)
 
 
 def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHistory) -> StepResult:
