@@ -30,6 +30,7 @@ from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
 from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.scenario import Scenario, resolve_model_path
 from cclik_drake.systems.constrained_clik import ConstrainedClik
+from cclik_drake.systems.controllers import make_controller
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
 
 __all__ = ["ScenarioDiagram", "build_scenario_diagram", "settle_initial_pose"]
@@ -150,10 +151,11 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     scenario.validate()
     model_path = resolve_model_path(scenario.model)
     builder = DiagramBuilder()
-    robot_diagram, clik_robot = load_robot_model(model_path=model_path,
-                                                 obstacles=scenario.obstacles)
-    clik = builder.AddSystem(ConstrainedClik(robot_diagram=robot_diagram, robot=clik_robot,
-                                             config=scenario.clik, q_initial=q_initial))
+    # ConstrainedClik, or DrakeDiffIk for method "drake_diffik" (same ports).
+    clik = builder.AddSystem(make_controller(config=scenario.clik, model_path=model_path,
+                                             obstacles=scenario.obstacles,
+                                             q_initial=q_initial))
+    clik_robot = clik.robot
     clik.set_name("constrained_clik")
     if tuple(reference.task_names) != clik.task_names:
         raise ModelError(f"reference descriptors {list(reference.task_names)} differ from "

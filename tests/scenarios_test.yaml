@@ -25,6 +25,11 @@ OneOfEverything:
     num_tasks: 4
     # Overrides num_tasks.
     task_names: [waist, neck, left_elbow, right_elbow, left_wrist, right_wrist]
+    # Recipe of method drake_diffik (unused by hybrid, but every option is set once).
+    drake_diffik: {cartesian_qp_weight: 50.0, posture_gain: 0.5, nominal_posture: current,
+                   safety_distance: 0.003, influence_distance: 0.2,
+                   joint_limit_min_margin: 0.005, joint_limit_influence_margin: 0.2,
+                   command: pose, pose_gain: 0.8, pose_speed_limit: 2.0}
     method:
       name: hybrid
       clik: {damping: 0.04, gains: 15.0, max_damping: 0.1, singular_threshold: 0.04}
@@ -42,6 +47,7 @@ OneOfEverything:
         alpha: 40.0
         beta: 2.0
         distance_floor: 0.002
+        influence_distance: 0.12
       virtual_surface:
         critical_distance: 0.04
         restoring_rate: 8.0

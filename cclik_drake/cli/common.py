@@ -6,15 +6,16 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from cclik_drake.core.methods import METHOD_NAMES
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.scenario import Scenario, load_scenario
+from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
 
 
 def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
     """Register the options that select model, method, task set, rate, slice and servo."""
-    parser.add_argument("--method", choices=METHOD_NAMES, default=None,
-                        help=f"CLIK method (default {default_method})")
+    parser.add_argument("--method", choices=ALL_METHOD_NAMES, default=None,
+                        help=f"CLIK method (default {default_method}); drake_diffik is "
+                             "Drake's DifferentialInverseKinematicsSystem, for comparison")
     parser.add_argument("--tasks", type=int, choices=(4, 8), default=None,
                         help="task descriptors: 8 (over-constrained) or 4 (default 8)")
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",

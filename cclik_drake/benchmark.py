@@ -1,0 +1,947 @@
+"""The evaluation benchmark: every clip x method x task set, in parallel (``cclik-drake bench``).
+
+Reproduces the paper's comparisons on real clips (penetration per method, RMS deviation
+of the task trajectories for 8 and 4 descriptors, Figs 10-11) and benchmarks the
+constrained CLIK against Drake's own differential IK (method ``drake_diffik``). Each run
+is one :func:`cclik_drake.runner.run_scenario` in a worker process; its numbers are
+:func:`cclik_drake.metrics.run_metrics` plus the controller's fallback count. A cost
+study times the controller step against the number of checked pairs (obstacle spheres
+added) and of task descriptors.
+
+``results.json`` is rewritten atomically after every finished run, so an interrupted
+benchmark keeps what it finished and ``resume=True`` skips it. ``REPORT.md`` and the
+figures are written at the end (also after an interruption).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import fnmatch
+import json
+import logging
+import math
+import multiprocessing
+import os
+import platform
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
+from cclik_drake.exceptions import ConfigError
+
+__all__ = [
+    "BENCH_METHODS",
+    "BENCH_TASK_SETS",
+    "COST_PAIR_OBSTACLES",
+    "COST_TASK_SETS",
+    "BenchOptions",
+    "BenchResult",
+    "discover_clips",
+    "run_benchmark",
+    "write_report",
+]
+
+_log = logging.getLogger(__name__)
+
+BENCH_METHODS: tuple[str, ...] = ("clik", "gradient_projection", "weighting",
+                                  "virtual_surface", "hybrid", "drake_diffik")
+"""Methods of the benchmark, in table order."""
+
+BENCH_TASK_SETS: tuple[int, ...] = (8, 4)
+"""Task sets: over-constrained (8 descriptors) and under-constrained (4)."""
+
+COST_PAIR_OBSTACLES: tuple[int, ...] = (0, 2, 4, 8, 16)
+"""Obstacle spheres added for the step-time-vs-pairs study."""
+
+COST_TASK_SETS: tuple[tuple[str, ...], ...] = (
+    ("left_wrist", "right_wrist"),
+    ("waist", "neck", "left_wrist", "right_wrist"),
+    ("waist", "neck", "left_elbow", "right_elbow", "left_wrist", "right_wrist"),
+    ("waist", "neck", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+     "left_wrist", "right_wrist"),
+)
+"""Descriptor sets (2, 4, 6, 8) of the step-time-vs-tasks study."""
+
+COST_METHODS: tuple[str, ...] = ("clik", "hybrid", "drake_diffik")
+"""Methods timed in the cost study (the baseline, the paper's method, Drake's)."""
+
+RESULTS_FORMAT = "cclik_drake.bench/1"
+_RESULTS_NAME = "results.json"
+_REPORT_NAME = "REPORT.md"
+# Job fields copied into its result record.
+_RESULT_KEYS = ("kind", "key", "clip", "method", "tasks", "duration", "duration_cap")
+# Pairs closer than this are "near" (the influence distance of the weighting) [m].
+_NEAR_DISTANCE_M = 0.15
+_COST_SLICE_S = 3.0  # clip slice of every cost-study run [s]
+_COST_SLICE_START_S = 2.0
+_DPI = 100
+
+
+@dataclass
+class BenchOptions:
+    """What :func:`run_benchmark` runs and where it writes."""
+
+    # Folder of motion clips (.bvh and DeepMimic .txt; character files are skipped).
+    motions: Path
+    # Output folder (results.json, REPORT.md, PNG figures).
+    out: Path
+    # Worker processes.
+    workers: int = 2
+    # Methods (subset of BENCH_METHODS or any valid method name).
+    methods: tuple[str, ...] = BENCH_METHODS
+    # Task set sizes (8 and/or 4).
+    tasks: tuple[int, ...] = BENCH_TASK_SETS
+    # Glob on the clip's path relative to `motions` (or its file name); None: all.
+    clips: str | None = None
+    # Cap on the simulated time per clip [s]; None: the whole clip.
+    duration: float | None = None
+    # Skip runs already finished in an existing results.json (same duration cap).
+    resume: bool = False
+    # Run the step-time study (pairs and task descriptors).
+    cost_growth: bool = True
+    # Show a progress bar on stderr.
+    progress: bool = True
+    # The command line, recorded at the top of REPORT.md.
+    command: str = ""
+
+    def validate(self) -> None:
+        """Raise ConfigError for impossible options."""
+        from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
+
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        unknown = [m for m in self.methods if m not in ALL_METHOD_NAMES]
+        if unknown or not self.methods:
+            raise ConfigError(f"unknown method(s) {unknown}; choose from "
+                              f"{', '.join(ALL_METHOD_NAMES)}")
+        bad = [t for t in self.tasks if t not in BENCH_TASK_SETS]
+        if bad or not self.tasks:
+            raise ConfigError(f"--tasks must be among {BENCH_TASK_SETS}, got {list(self.tasks)}")
+        if self.duration is not None and not (math.isfinite(self.duration)
+                                              and self.duration > 0):
+            raise ConfigError(f"--duration must be > 0 seconds, got {self.duration}")
+        if not Path(self.motions).is_dir():
+            raise ConfigError(f"motions folder not found: {self.motions} (pass --motions DIR "
+                              "or set CCLIK_MOTIONS_DIR)")
+
+
+@dataclass
+class BenchResult:
+    """What :func:`run_benchmark` did.
+
+    Attributes:
+        results_path: ``results.json``.
+        report_path: ``REPORT.md`` (None if nothing finished).
+        figures: PNG files written.
+        runs: Every run record (finished, failed and resumed).
+        interrupted: Whether Ctrl-C stopped the benchmark.
+    """
+
+    results_path: Path
+    report_path: Path | None
+    figures: list[Path] = field(default_factory=list)
+    runs: list[dict[str, Any]] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        """The runs that failed."""
+        return [r for r in self.runs if r["status"] != "ok"]
+
+
+# ------------------------------------------------------------------ discovery
+
+def _is_character_file(path: Path) -> bool:
+    return "character" in path.stem.lower()
+
+
+def discover_clips(motions: str | os.PathLike[str], pattern: str | None = None) -> list[Path]:
+    """The clips of a folder: ``*.bvh`` and DeepMimic ``*.txt``, recursively, sorted.
+
+    Args:
+        motions: Folder to search.
+        pattern: Optional glob matched against the path relative to ``motions`` and
+            against the file name (``"cmu/*"``, ``"*punch*"``).
+
+    Returns:
+        Clip paths (DeepMimic character files excluded).
+    """
+    root = Path(motions)
+    clips = []
+    for path in sorted(root.rglob("*")):
+        if not path.is_file() or path.suffix.lower() not in (".bvh", ".txt"):
+            continue
+        if path.suffix.lower() == ".txt" and _is_character_file(path):
+            continue
+        relative = path.relative_to(root).as_posix()
+        if pattern and not (fnmatch.fnmatch(relative, pattern)
+                            or fnmatch.fnmatch(path.name, pattern)):
+            continue
+        clips.append(path)
+    return clips
+
+
+def _run_key(clip: str, method: str, tasks: int) -> str:
+    return f"{clip}|{method}|{tasks}"
+
+
+# ------------------------------------------------------------------ workers
+
+def _init_worker() -> None:
+    """Worker-process start: Ctrl-C ends a worker at once (the parent keeps the results)."""
+    signal.signal(signal.SIGINT, lambda signum, frame: os._exit(130))
+
+
+def _quiet_worker() -> None:
+    """Worker-process logging: warnings of ours, errors only from Drake."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    # Drake's "QP failed" warnings of drake_diffik are counted in fallback_steps instead.
+    logging.getLogger("drake").setLevel(logging.ERROR)
+
+
+def _controller_counters(run) -> np.ndarray:
+    """Final ``counters`` output of the controller of a finished ScenarioRun."""
+    clik = run.handles.clik
+    context = clik.GetMyContextFromRoot(run.simulator.get_context())
+    return np.asarray(clik.GetOutputPort("counters").Eval(context), dtype=float)
+
+
+def _scenario(job: Mapping[str, Any]):
+    from cclik_drake.model import Obstacle
+    from cclik_drake.scenario import Scenario
+
+    scenario = Scenario()
+    scenario.motion = job["clip_path"]
+    scenario.clik.method.name = job["method"]
+    if job.get("task_names"):
+        scenario.clik.task_names = list(job["task_names"])
+    else:
+        scenario.clik.num_tasks = int(job["tasks"])
+    if job.get("start") is not None:
+        scenario.reference.start = float(job["start"])
+    if job.get("duration") is not None:
+        scenario.duration = float(job["duration"])
+    scenario.obstacles = [Obstacle(**o) for o in job.get("obstacles", [])]
+    return scenario
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average (None where the OS does not report one)."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
+def _run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Run one benchmark job in a worker; never raises (a failure is reported)."""
+    _quiet_worker()
+    out = {key: job[key] for key in _RESULT_KEYS}
+    started = time.perf_counter()
+    try:
+        from cclik_drake.metrics import run_metrics
+        from cclik_drake.runner import run_scenario
+
+        run = run_scenario(_scenario(job))
+        record = run.record
+        counters = _controller_counters(run)
+        d = record.pair_distance
+        near = float(np.mean(np.sum(d < _NEAR_DISTANCE_M, axis=1))) if d.size else 0.0
+        out.update(status="ok", metrics=run_metrics(record),
+                   fallback_steps=int(counters[2]), controller_steps=int(counters[0]),
+                   num_pairs=int(record.pair_names.shape[0]), mean_near_pairs=near,
+                   num_task_descriptors=int(record.task_names.shape[0]),
+                   wall_time_s=time.perf_counter() - started, load_average=_load_average())
+        for key in ("obstacles_added", "task_names"):
+            if key in job:
+                out[key] = job[key] if key != "obstacles_added" else int(job[key])
+    except Exception as exc:  # noqa: BLE001 - any failure is reported, never fatal
+        lines = traceback.format_exception_only(type(exc), exc)
+        message = " ".join(line.strip() for line in lines)[:500]
+        out.update(status="failed", error=message, wall_time_s=time.perf_counter() - started)
+    return out
+
+
+# ------------------------------------------------------------------ jobs
+
+def _main_jobs(options: BenchOptions, clips: Sequence[Path]) -> list[dict[str, Any]]:
+    jobs = []
+    for clip in clips:
+        relative = clip.relative_to(options.motions).as_posix()
+        for tasks in options.tasks:
+            for method in options.methods:
+                jobs.append({"kind": "main", "key": _run_key(relative, method, tasks),
+                             "clip": relative, "clip_path": str(clip), "method": method,
+                             "tasks": tasks, "duration": options.duration,
+                             "duration_cap": options.duration})
+    return jobs
+
+
+def _sphere_ring(count: int) -> list[dict[str, Any]]:
+    """``count`` small spheres on a ring around the robot (within the arms' reach)."""
+    spheres = []
+    for i in range(count):
+        angle = 2.0 * math.pi * i / max(count, 1)
+        radius = 0.55 if i % 2 == 0 else 0.7
+        z = 1.15 if i % 2 == 0 else 0.85
+        spheres.append({"name": f"cost_sphere_{i}", "shape": "sphere", "size": [0.05],
+                        "position": [radius * math.cos(angle), radius * math.sin(angle), z],
+                        "rpy": [0.0, 0.0, 0.0]})
+    return spheres
+
+
+def _cost_clip(clips: Sequence[Path], motions: Path) -> tuple[str, str]:
+    """The clip of the cost study: the boxing clip if present (the paper's), else the first."""
+    for clip in clips:
+        if "punch_strike" in clip.name:
+            return clip.relative_to(motions).as_posix(), str(clip)
+    if clips:
+        return clips[0].relative_to(motions).as_posix(), str(clips[0])
+    return "default", "default"
+
+
+def _cost_jobs(options: BenchOptions, clips: Sequence[Path]) -> list[dict[str, Any]]:
+    relative, path = _cost_clip(clips, options.motions)
+    duration = _COST_SLICE_S if options.duration is None else min(_COST_SLICE_S,
+                                                                   options.duration)
+    jobs = []
+    for method in COST_METHODS:
+        for count in COST_PAIR_OBSTACLES:
+            jobs.append({"kind": "cost_pairs", "key": f"cost_pairs|{method}|{count}",
+                         "clip": relative, "clip_path": path, "method": method, "tasks": 8,
+                         "duration": duration, "duration_cap": options.duration,
+                         "start": _COST_SLICE_START_S,
+                         "obstacles": _sphere_ring(count), "obstacles_added": count})
+        for names in COST_TASK_SETS:
+            jobs.append({"kind": "cost_tasks", "key": f"cost_tasks|{method}|{len(names)}",
+                         "clip": relative, "clip_path": path, "method": method,
+                         "tasks": len(names), "task_names": list(names),
+                         "duration": duration, "duration_cap": options.duration,
+                         "start": _COST_SLICE_START_S})
+    return jobs
+
+
+# ------------------------------------------------------------------ results file
+
+def _software_versions() -> dict[str, str]:
+    import matplotlib
+    import pydrake
+
+    try:
+        from importlib.metadata import version
+
+        drake = version("drake")
+    except Exception:  # noqa: BLE001 - a source build has no distribution metadata
+        drake = getattr(pydrake, "__version__", "unknown")
+    try:
+        from importlib.metadata import version as _version
+
+        ours = _version("cclik_drake")
+    except Exception:  # noqa: BLE001
+        ours = "unknown"
+    return {"drake": drake, "numpy": np.__version__, "python": platform.python_version(),
+            "matplotlib": matplotlib.__version__, "cclik_drake": ours}
+
+
+def _default_configs() -> dict[str, Any]:
+    """The controller defaults every run used (methods are run at their defaults)."""
+    import dataclasses
+
+    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+
+    return dataclasses.asdict(ConstrainedClikConfig())
+
+
+def _machine_info() -> dict[str, Any]:
+    info: dict[str, Any] = {"platform": platform.platform(), "machine": platform.machine(),
+                            "processor": platform.processor(), "cpu_count": os.cpu_count()}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return info
+
+
+def _load_results(path: Path) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot resume from an unreadable results file ({exc})") \
+            from None
+    if not isinstance(data, dict) or data.get("format") != RESULTS_FORMAT:
+        raise ConfigError(f"{path}: not a {RESULTS_FORMAT} results file; cannot resume")
+    return data
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no inf/NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    return value
+
+
+def _write_results(path: Path, data: dict[str, Any]) -> None:
+    text = json.dumps(_json_safe(data), indent=1, allow_nan=False)
+    atomic_write_text(path, text + "\n")
+
+
+# ------------------------------------------------------------------ running
+
+def _execute(jobs: list[dict[str, Any]], workers: int, on_done: Callable[[dict], None],
+             progress: bool) -> bool:
+    """Run ``jobs`` in a spawn-context process pool; ``on_done`` gets each result.
+
+    Returns:
+        True if interrupted by Ctrl-C.
+    """
+    from tqdm import tqdm
+
+    if not jobs:
+        return False
+    bar = tqdm(total=len(jobs), unit="run", desc="bench", disable=not progress,
+               dynamic_ncols=True, file=sys.stderr)
+    context = multiprocessing.get_context("spawn")
+    executor = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                                      initializer=_init_worker)
+    futures = {executor.submit(_run_job, job): job for job in jobs}
+    interrupted = False
+    previous_term = None
+    if threading.current_thread() is threading.main_thread():
+        # A plain `kill` is handled like Ctrl-C: finished runs kept, workers stopped.
+        previous_term = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        for future in concurrent.futures.as_completed(futures):
+            job = futures[future]
+            try:
+                result = future.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. a worker process died
+                result = {key: job[key] for key in _RESULT_KEYS}
+                result.update(status="failed", error=f"{type(exc).__name__}: {exc}"[:500])
+            on_done(result)
+            bar.set_postfix_str(f"{job['method']} {Path(job['clip']).name}"[:40])
+            bar.update()
+    except KeyboardInterrupt:
+        interrupted = True
+        _stop_workers(executor)
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
+        bar.close()
+        executor.shutdown(wait=True, cancel_futures=not interrupted)
+    return interrupted
+
+
+def _raise_keyboard_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_workers(executor: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Terminate this executor's worker processes (after Ctrl-C).
+
+    Python < 3.14 has no public way to stop running workers (3.14 adds
+    ``terminate_workers``), so the executor's own process table is used. Futures are not
+    cancelled: with dead workers the pool marks them broken itself (cancelling them first
+    trips a CPython 3.11 bug in the pool's management thread).
+    """
+    terminate = getattr(executor, "terminate_workers", None)
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
+
+
+def run_benchmark(options: BenchOptions) -> BenchResult:
+    """Run the benchmark and write ``results.json``, ``REPORT.md`` and the figures.
+
+    Args:
+        options: What to run (validated here).
+
+    Returns:
+        What was written; failed runs are in ``result.failed``.
+
+    Raises:
+        ConfigError: Invalid options, no clip found, or an unreadable results file to
+            resume from.
+    """
+    options.motions = Path(options.motions)
+    options.out = Path(options.out)
+    options.validate()
+    clips = discover_clips(options.motions, options.clips)
+    if not clips:
+        what = f" matching {options.clips!r}" if options.clips else ""
+        raise ConfigError(f"no .bvh or DeepMimic .txt clips{what} in {options.motions}")
+    options.out.mkdir(parents=True, exist_ok=True)
+    results_path = options.out / _RESULTS_NAME
+
+    previous = _load_results(results_path) if options.resume else None
+    done: dict[str, dict[str, Any]] = {}
+    if previous is not None:
+        cap = previous.get("options", {}).get("duration")
+        if cap != options.duration:
+            raise ConfigError(f"{results_path} was written with --duration "
+                              f"{'(none)' if cap is None else cap}; resume with the same "
+                              "duration cap or choose another --out")
+        for run in previous.get("runs", []):
+            if run.get("status") == "ok" and run.get("duration_cap") == options.duration:
+                done[run["key"]] = run
+
+    data: dict[str, Any] = {
+        "format": RESULTS_FORMAT,
+        "command": options.command,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "software": _software_versions(),
+        "machine": _machine_info(),
+        "options": {"motions": str(options.motions), "workers": options.workers,
+                    "methods": list(options.methods), "tasks": list(options.tasks),
+                    "clips": options.clips, "duration": options.duration,
+                    "cost_growth": options.cost_growth},
+        "clips": [clip.relative_to(options.motions).as_posix() for clip in clips],
+        "defaults": _default_configs(),
+        "runs": list(done.values()),
+    }
+    jobs = _main_jobs(options, clips)
+    if options.cost_growth:
+        jobs += _cost_jobs(options, clips)
+    pending = [job for job in jobs if job["key"] not in done]
+    skipped = len(jobs) - len(pending)
+    if skipped:
+        _log.info("resume: %d of %d runs already in %s", skipped, len(jobs), results_path)
+    _write_results(results_path, data)
+
+    def on_done(result: dict[str, Any]) -> None:
+        data["runs"] = [r for r in data["runs"] if r["key"] != result["key"]] + [result]
+        _write_results(results_path, data)
+        if result["status"] != "ok":
+            _log.warning("run %s failed: %s", result["key"], result.get("error", ""))
+
+    interrupted = _execute(pending, options.workers, on_done, options.progress)
+    data["interrupted"] = interrupted
+    _write_results(results_path, data)
+    report, figures = write_report(data, options.out)
+    return BenchResult(results_path=results_path, report_path=report, figures=figures,
+                       runs=list(data["runs"]), interrupted=interrupted)
+
+
+# ------------------------------------------------------------------ aggregation
+
+def _ok(runs: Iterable[dict[str, Any]], kind: str = "main") -> list[dict[str, Any]]:
+    return [r for r in runs if r.get("kind") == kind and r.get("status") == "ok"]
+
+
+def _pooled_rms(runs: Sequence[dict[str, Any]], task: str | None = None) -> float | None:
+    """RMS over all frames of several runs: sqrt(sum N_i rms_i^2 / sum N_i) [m]."""
+    num, den = 0.0, 0
+    for run in runs:
+        m = run["metrics"]
+        value = m["rms_deviation_m"] if task is None else m["rms_deviation_by_task_m"].get(task)
+        if value is None:
+            continue
+        num += m["frames"] * value ** 2
+        den += m["frames"]
+    return math.sqrt(num / den) if den else None
+
+
+def _cm(x: float | None, digits: int = 2) -> str:
+    return "–" if x is None else f"{100.0 * x:.{digits}f}"
+
+
+def _ms(x: float | None) -> str:
+    return "–" if x is None else f"{1e3 * x:.3f}"
+
+
+def _methods_in(data: Mapping[str, Any], runs: Sequence[dict[str, Any]]) -> list[str]:
+    order = list(data.get("options", {}).get("methods", BENCH_METHODS))
+    extra = sorted({r["method"] for r in runs} - set(order))
+    return [m for m in order + extra if any(r["method"] == m for r in runs)]
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def _index(runs: Sequence[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
+    return {(r["clip"], r["method"], int(r["tasks"])): r for r in runs}
+
+
+# ------------------------------------------------------------------ figures
+
+def _new_figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    with atomic_output_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=_DPI)
+    return path
+
+
+def _plot_rms_figures(data: Mapping[str, Any], out: Path) -> list[Path]:
+    from cclik_drake.plots import plot_rms_by_method
+
+    runs = _ok(data["runs"])
+    written = []
+    titles = {8: "8 task descriptors (over-constrained), all clips pooled",
+              4: "4 task descriptors (under-constrained), all clips pooled"}
+    for tasks in BENCH_TASK_SETS:
+        subset = [r for r in runs if int(r["tasks"]) == tasks]
+        rms = {}
+        for method in _methods_in(data, subset):
+            value = _pooled_rms([r for r in subset if r["method"] == method])
+            if value is not None:
+                rms[method] = value
+        if rms:
+            written.append(plot_rms_by_method(rms, out / f"rms_by_method_{tasks}.png",
+                                              f"RMS deviation from the reference: "
+                                              f"{titles[tasks]}"))
+    return written
+
+
+def _cost_series(data: Mapping[str, Any], kind: str, x_key: str) -> dict[str, list[tuple]]:
+    """Method -> sorted (x, step median [s], step p99 [s], mean near pairs) of a study."""
+    series: dict[str, list[tuple]] = {}
+    for run in _ok(data["runs"], kind):
+        m = run["metrics"]
+        series.setdefault(run["method"], []).append(
+            (run[x_key], m["step_time_median_s"], m["step_time_p99_s"],
+             run.get("mean_near_pairs")))
+    return {k: sorted(v) for k, v in series.items()}
+
+
+def _plot_cost_growth(data: Mapping[str, Any], out: Path) -> Path | None:
+    pairs = _cost_series(data, "cost_pairs", "num_pairs")
+    tasks = _cost_series(data, "cost_tasks", "num_task_descriptors")
+    if not pairs and not tasks:
+        return None
+    fig = _new_figure(10.0, 3.8)
+    axes = fig.subplots(1, 2)
+    for ax, series, label in ((axes[0], pairs, "checked collision pairs"),
+                              (axes[1], tasks, "task descriptors")):
+        for color, (method, points) in zip(("C0", "C3", "C2", "C1"), series.items(),
+                                           strict=False):
+            x = [p[0] for p in points]
+            ax.plot(x, [1e3 * p[1] for p in points], "o-", color=color, label=method)
+        ax.set_xlabel(label)
+        ax.set_ylabel("median controller step time [ms]")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Cost growth of one controller step")
+    return _save(fig, out / "cost_growth.png")
+
+
+def _growth_sentence(series: Mapping[str, list[tuple]], what: str) -> list[str]:
+    """Per method: the linear fit of the median step time, and how well it fits."""
+    lines = []
+    for method, points in series.items():
+        x = np.array([p[0] for p in points], dtype=float)
+        y = np.array([p[1] for p in points], dtype=float)
+        if x.size < 2 or np.ptp(x) == 0:
+            continue
+        slope, intercept = np.polyfit(x, y, 1)
+        residual = y - (slope * x + intercept)
+        total = float(np.sum((y - y.mean()) ** 2))
+        r2 = 1.0 - float(np.sum(residual ** 2)) / total if total > 0 else 1.0
+        ratio = y[-1] / y[0] if y[0] > 0 else math.nan
+        lines.append(f"`{method}` {1e3 * y[0]:.3f} → {1e3 * y[-1]:.3f} ms "
+                     f"(×{ratio:.2f} for ×{x[-1] / x[0]:.1f} {what}s), "
+                     f"{_order_words(slope, intercept, r2, x)}")
+    return lines
+
+
+def _order_words(slope: float, intercept: float, r2: float, x: np.ndarray) -> str:
+    """Describe a linear fit ``t = intercept + slope * x`` [s] in words."""
+    share = slope * x.max() / (intercept + slope * x.max()) if slope > 0 else 0.0
+    if r2 < 0.6 or slope <= 0 or share < 0.1:
+        return (f"no clear growth (fit slope {1e6 * slope:.1f} µs, R² = {r2:.2f}): the "
+                "fixed per-step cost dominates and the motion-dependent cost varies more")
+    return (f"linear growth, {1e6 * slope:.1f} µs each on top of {1e3 * intercept:.3f} ms "
+            f"(R² = {r2:.2f}; O(n))")
+
+
+# ------------------------------------------------------------------ report
+
+def _targets(data: Mapping[str, Any]) -> list[str]:
+    runs = _ok(data["runs"])
+    idx = _index(runs)
+    clips = sorted({r["clip"] for r in runs})
+    lines = []
+
+    hybrid = [idx.get((c, "hybrid", t)) for c in clips for t in BENCH_TASK_SETS]
+    hybrid = [r for r in hybrid if r is not None]
+    if hybrid:
+        bad = [f"{r['clip']} ({r['tasks']})" for r in hybrid
+               if r["metrics"]["penetrating_frames"] > 0]
+        expected = len(clips) * len(BENCH_TASK_SETS)
+        met = not bad and len(hybrid) == expected
+        detail = ("zero penetrating frames in all " f"{len(hybrid)} runs" if not bad else
+                  "penetration in " + ", ".join(bad))
+        if len(hybrid) < expected:
+            detail += f" (only {len(hybrid)} of {expected} clip x task-set runs finished)"
+        lines.append(f"1. **hybrid at defaults, zero penetration on every clip and both task "
+                     f"sets: {'MET' if met else 'NOT MET'}** — {detail}.")
+    four = [r for r in runs if int(r["tasks"]) == 4]
+
+    def pooled(method: str) -> float | None:
+        return _pooled_rms([r for r in four if r["method"] == method])
+
+    rms4 = {m: pooled(m) for m in ("hybrid", "weighting", "virtual_surface", "drake_diffik")}
+    if all(rms4[m] is not None for m in ("hybrid", "weighting", "virtual_surface")):
+        wins = {m: sum(1 for c in clips
+                       if (c, m, 4) in idx and (c, "virtual_surface", 4) in idx
+                       and idx[(c, m, 4)]["metrics"]["rms_deviation_m"]
+                       < idx[(c, "virtual_surface", 4)]["metrics"]["rms_deviation_m"])
+                for m in ("hybrid", "weighting")}
+        met = all(rms4[m] < rms4["virtual_surface"] for m in ("hybrid", "weighting"))
+        lines.append(
+            f"2. **4 tasks: hybrid and weighting RMS below virtual_surface's: "
+            f"{'MET' if met else 'NOT MET'}** (pooled over clips) — hybrid "
+            f"{_cm(rms4['hybrid'])} cm, weighting {_cm(rms4['weighting'])} cm, "
+            f"virtual_surface {_cm(rms4['virtual_surface'])} cm; per clip, hybrid is lower on "
+            f"{wins['hybrid']} of {len(clips)} clips, weighting on {wins['weighting']}.")
+    if all(rms4[m] is not None for m in ("hybrid", "weighting", "drake_diffik")):
+        pen = {m: sum(r["metrics"]["penetrating_frames"] for r in four if r["method"] == m)
+               for m in ("hybrid", "weighting", "drake_diffik")}
+        verdicts = []
+        for m in ("hybrid", "weighting"):
+            equal = pen[m] == pen["drake_diffik"]
+            no_worse = rms4[m] <= rms4["drake_diffik"]
+            verdicts.append(
+                f"{m} {_cm(rms4[m])} cm with {pen[m]} penetrating frames vs drake_diffik "
+                f"{_cm(rms4['drake_diffik'])} cm with {pen['drake_diffik']} — "
+                + ("no worse" if no_worse else "worse")
+                + ("" if equal else " (penetration differs, so not an equal-penetration "
+                                    "comparison)"))
+        met = all(rms4[m] <= rms4["drake_diffik"] and pen[m] <= pen["drake_diffik"]
+                  for m in ("hybrid", "weighting"))
+        lines.append(f"3. **4 tasks: hybrid and weighting no worse than drake_diffik at equal "
+                     f"penetration: {'MET' if met else 'NOT MET'}** — " + "; ".join(verdicts)
+                     + ".")
+    return lines
+
+
+def _load_line(runs: Sequence[dict[str, Any]], cpus: int | None) -> str:
+    loads = [r["load_average"] for r in runs if r.get("load_average") is not None]
+    if not loads:
+        return "- machine load: not recorded"
+    median, peak = float(np.median(loads)), float(max(loads))
+    line = (f"- 1-minute load average at the end of each run: median {median:.1f}, max "
+            f"{peak:.1f} on {cpus} CPUs")
+    if cpus and peak > cpus + 0.5:
+        line += (" — other processes competed for the CPUs during part of the benchmark, "
+                 "so step times (especially p99) are inflated; accuracy numbers are "
+                 "deterministic and unaffected")
+    return line
+
+
+def _diffik_recipe(data: Mapping[str, Any]) -> str:
+    cfg = data.get("defaults", {}).get("drake_diffik")
+    if not cfg:
+        return ""
+    gains = data.get("defaults", {}).get("method", {}).get("clik", {}).get("gains")
+    return (f": command `{cfg['command']}` (V_d = ẋ_r + K e, K = {gains} 1/s), "
+            f"LeastSquaresCost weight {cfg['cartesian_qp_weight']:g} with position-only "
+            f"masks, JointCenteringCost gain {cfg['posture_gain']:g} 1/s towards the "
+            f"`{cfg['nominal_posture']}` posture, JointVelocityLimitConstraint (margins "
+            f"{cfg['joint_limit_min_margin']:g}/{cfg['joint_limit_influence_margin']:g}), "
+            f"CollisionConstraint with safety distance {100 * cfg['safety_distance']:g} cm "
+            f"and influence distance {100 * cfg['influence_distance']:g} cm through a "
+            "SceneGraphCollisionChecker on the same checked pairs")
+
+
+def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
+                 ) -> tuple[Path | None, list[Path]]:
+    """Write ``REPORT.md`` and its figures from a results dict (``results.json``).
+
+    Args:
+        data: The results (as written to ``results.json``).
+        out: Output folder.
+
+    Returns:
+        ``(report path, figure paths)``; the report is None when no run finished.
+    """
+    out = Path(out)
+    runs = list(data.get("runs", []))
+    main_ok = _ok(runs)
+    failed = [r for r in runs if r.get("status") != "ok"]
+    if not any(r.get("status") == "ok" for r in runs) and not failed:
+        return None, []
+    figures = _plot_rms_figures(data, out) if main_ok else []
+    cost_png = _plot_cost_growth(data, out)
+    if cost_png is not None:
+        figures.append(cost_png)
+    methods = _methods_in(data, main_ok)
+    idx = _index(main_ok)
+    clips = [c for c in data.get("clips", []) if any(r["clip"] == c for r in main_ok)]
+    sw, machine, opts = data.get("software", {}), data.get("machine", {}), data.get("options", {})
+
+    lines = ["# Benchmark: constrained CLIK on real clips, and Drake's differential IK", ""]
+    lines += ["Command (run from the project root):", "", "```", data.get("command") or
+              "cclik-drake bench", "```", ""]
+    lines += [f"- software: drake {sw.get('drake')}, numpy {sw.get('numpy')}, python "
+              f"{sw.get('python')}, cclik_drake {sw.get('cclik_drake')}",
+              f"- machine: {machine.get('cpu_model', machine.get('processor', '?'))}, "
+              f"{machine.get('cpu_count')} CPUs, {machine.get('platform')}",
+              f"- clips ({len(data.get('clips', []))}) from `{opts.get('motions')}`: "
+              + ", ".join(f"`{c}`" for c in data.get("clips", [])),
+              f"- methods: {', '.join(opts.get('methods', []))}; task sets: "
+              f"{', '.join(str(t) for t in opts.get('tasks', []))}; duration cap per clip: "
+              + ("whole clip" if opts.get("duration") is None else f"{opts['duration']} s")
+              + f"; {opts.get('workers')} worker processes",
+              f"- {len(main_ok)} runs finished, {len(failed)} failed"
+              + (" (interrupted: Ctrl-C)" if data.get("interrupted") else ""),
+              _load_line(runs, machine.get("cpu_count")),
+              "- every method at its defaults; `drake_diffik` is Drake's "
+              "`DifferentialInverseKinematicsSystem` (see "
+              "`cclik_drake/systems/drake_diffik.py` for its recipe and tuning)"
+              + _diffik_recipe(data),
+              "- penetration is judged on the commanded pose by the same SceneGraph signed "
+              "distances for every method; RMS deviation is |x − x_ref| of the achieved "
+              "descriptors, pooled over all frames of all clips (frame-weighted)", ""]
+
+    target_lines = _targets(data)
+    if target_lines:
+        lines += ["## Targets", ""] + target_lines + [""]
+
+    if main_ok:
+        lines += ["## Penetration", "",
+                  "Frames with any negative signed distance (% of frames), and the minimum "
+                  "signed distance [cm].", ""]
+        rows = []
+        for clip in clips:
+            for tasks in BENCH_TASK_SETS:
+                cells = []
+                for method in methods:
+                    r = idx.get((clip, method, tasks))
+                    if r is None:
+                        cells.append("–")
+                        continue
+                    m = r["metrics"]
+                    cells.append(f"{m['penetrating_frames']} ({m['penetrating_percent']:.1f}%), "
+                                 f"{_cm(m['min_distance_m'])}")
+                if any(c != "–" for c in cells):
+                    rows.append([f"`{clip}`", str(tasks)] + cells)
+        lines += _table(["clip", "tasks"] + methods, rows) + [""]
+
+        for tasks in BENCH_TASK_SETS:
+            subset = [r for r in main_ok if int(r["tasks"]) == tasks]
+            if not subset:
+                continue
+            label = "over-constrained" if tasks == 8 else "under-constrained"
+            lines += [f"## RMS deviation, {tasks} task descriptors ({label}; Fig "
+                      f"{10 if tasks == 8 else 11})", ""]
+            if (out / f"rms_by_method_{tasks}.png").is_file():
+                lines += [f"![RMS by method, {tasks} tasks](rms_by_method_{tasks}.png)", ""]
+            rows = []
+            for clip in clips:
+                cells = [_cm(idx[(clip, m, tasks)]["metrics"]["rms_deviation_m"])
+                         if (clip, m, tasks) in idx else "–" for m in methods]
+                rows.append([f"`{clip}`"] + cells)
+            rows.append(["**pooled**"] + [
+                f"**{_cm(_pooled_rms([r for r in subset if r['method'] == m]))}**"
+                for m in methods])
+            lines += ["RMS deviation [cm] per clip:", ""]
+            lines += _table(["clip"] + methods, rows) + [""]
+            descriptors = list(subset[0]["metrics"]["rms_deviation_by_task_m"])
+            rows = [[m] + [_cm(_pooled_rms([r for r in subset if r["method"] == m], d))
+                           for d in descriptors] for m in methods]
+            lines += ["Pooled RMS deviation [cm] per descriptor:", ""]
+            lines += _table(["method"] + descriptors, rows) + [""]
+
+        lines += ["## Joint limits, smoothness and timing", "",
+                  "Per method over all clips and both task sets: frames beyond a joint limit "
+                  "(sum), steps with a last-resort clamp (sum), fallback steps (sum; "
+                  "virtual-surface joint-space fallback, or a failed QP for drake_diffik), "
+                  "peak joint speed (max), RMS joint acceleration (frame-weighted), controller "
+                  "step time median and p99 (median over runs), real-time factor (median).", ""]
+        rows = []
+        for method in methods:
+            rs = [r for r in main_ok if r["method"] == method]
+            ms = [r["metrics"] for r in rs]
+            frames = sum(m["frames"] for m in ms)
+            acc = math.sqrt(sum(m["frames"] * m["rms_qddot_rad_s2"] ** 2 for m in ms) / frames)
+            rows.append([
+                method,
+                str(sum(m["joint_limit_violations"] or 0 for m in ms)),
+                str(sum(m["clamp_steps"] or 0 for m in ms)),
+                str(sum(r.get("fallback_steps", 0) for r in rs)),
+                f"{max(m['peak_qdot_rad_s'] or 0.0 for m in ms):.2f}",
+                f"{acc:.1f}",
+                _ms(float(np.median([m["step_time_median_s"] for m in ms]))),
+                _ms(float(np.median([m["step_time_p99_s"] for m in ms]))),
+                f"{float(np.median([m['real_time_factor'] or math.inf for m in ms])):.1f}",
+            ])
+        lines += _table(["method", "limit frames", "clamp steps", "fallbacks",
+                         "peak q̇ [rad/s]", "RMS q̈ [rad/s²]", "step median [ms]",
+                         "step p99 [ms]", "real-time factor"], rows) + [""]
+
+    pairs = _cost_series(data, "cost_pairs", "num_pairs")
+    tasks_series = _cost_series(data, "cost_tasks", "num_task_descriptors")
+    if pairs or tasks_series:
+        cost_runs = _ok(runs, "cost_pairs") + _ok(runs, "cost_tasks")
+        clip = cost_runs[0]["clip"] if cost_runs else "?"
+        lines += ["## Cost growth", "",
+                  f"Median controller step time on a {_COST_SLICE_S:g} s slice of `{clip}` "
+                  f"(from t = {_COST_SLICE_START_S:g} s), against the number of checked "
+                  f"pairs (0–{max(COST_PAIR_OBSTACLES)} obstacle spheres of 5 cm around the "
+                  "robot, 8 tasks) and against the number of task descriptors (2, 4, 6, 8; "
+                  "no obstacles).", ""]
+        if (out / "cost_growth.png").is_file():
+            lines += ["![cost growth](cost_growth.png)", ""]
+        for series, what, header in ((pairs, "checked pair", "pairs"),
+                                     (tasks_series, "task descriptor", "descriptors")):
+            xs = sorted({p[0] for points in series.values() for p in points})
+            if not xs:
+                continue
+            rows = []
+            for method, points in series.items():
+                by_x = {p[0]: p for p in points}
+                rows.append([method] + [_ms(by_x[x][1]) if x in by_x else "–" for x in xs])
+            lines += [f"Median step time [ms] by number of {header}:", ""]
+            lines += _table(["method"] + [str(x) for x in xs], rows) + [""]
+            rows = []
+            for method, points in series.items():
+                by_x = {p[0]: p for p in points}
+                rows.append([method] + [f"{by_x[x][3]:.1f}" if x in by_x and by_x[x][3]
+                                        is not None else "–" for x in xs])
+            lines += [f"Mean number of pairs closer than {100 * _NEAR_DISTANCE_M:.0f} cm per "
+                      "frame (these get Jacobians and weights; it depends on the motion each "
+                      "task set produces):", ""]
+            lines += _table(["method"] + [str(x) for x in xs], rows) + [""]
+            lines += [f"Against the number of {what}s: " + "; ".join(
+                _growth_sentence(series, what)) + ".", ""]
+
+    if failed:
+        lines += ["## Failed runs", ""]
+        lines += [f"- `{r['key']}`: {r.get('error', '')}" for r in failed] + [""]
+    report = out / _REPORT_NAME
+    atomic_write_text(report, "\n".join(lines))
+    return report, figures

@@ -1,0 +1,111 @@
+"""``cclik-drake bench``: every clip x method x task set in parallel; results.json + REPORT.md."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+_DESCRIPTION = """\
+Run every clip of a motions folder (.bvh and DeepMimic .txt, character files skipped)
+through every method and task set, in parallel worker processes, and write
+results.json (one record per run, software versions, machine) and REPORT.md with
+tables and figures (penetration, RMS deviation by method for 8 and 4 tasks as in the
+paper's Figs 10-11, joint limits, smoothness, step times, cost growth).
+
+results.json is rewritten atomically after every finished run: Ctrl-C keeps the
+finished runs (and writes REPORT.md from them), and --resume skips runs already
+finished with the same --duration (failed runs are retried). A failed run is recorded
+with its error and does not stop the others.
+"""
+
+
+def _csv(kind):
+    def parse(text: str):
+        items = [item.strip() for item in text.split(",") if item.strip()]
+        return tuple(kind(item) for item in items)
+
+    return parse
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``bench`` subcommand."""
+    from cclik_drake.benchmark import BENCH_METHODS, BENCH_TASK_SETS
+
+    parser = subparsers.add_parser(
+        "bench", help="benchmark every clip x method x task set; write results.json + "
+                      "REPORT.md",
+        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--motions", default=None, metavar="DIR",
+                        help="motions folder (default: the shared folder, $CCLIK_MOTIONS_DIR)")
+    parser.add_argument("--out", default="benchmarks", metavar="DIR",
+                        help="output folder (default: benchmarks)")
+    parser.add_argument("--workers", type=int, default=2, metavar="N",
+                        help="worker processes (default 2)")
+    parser.add_argument("--methods", type=_csv(str), default=BENCH_METHODS, metavar="A,B",
+                        help="comma-separated methods (default: " + ",".join(BENCH_METHODS)
+                             + ")")
+    parser.add_argument("--tasks", type=_csv(int), default=BENCH_TASK_SETS, metavar="8,4",
+                        help="comma-separated task set sizes (default 8,4)")
+    parser.add_argument("--clips", default=None, metavar="GLOB",
+                        help="only clips whose relative path or name matches, e.g. 'cmu/*'")
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="simulate at most this long per clip [s] (quick runs)")
+    parser.add_argument("--resume", action="store_true",
+                        help="skip runs already finished in OUT/results.json")
+    parser.add_argument("--cost-growth", dest="cost_growth", action="store_true",
+                        default=True, help="time the step against pairs and descriptors "
+                                           "(default)")
+    parser.add_argument("--no-cost-growth", dest="cost_growth", action="store_false",
+                        help="skip the cost-growth study")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line as typed, or its canonical equivalent when called in-process."""
+    if Path(sys.argv[0]).name == "cclik-drake" and "bench" in sys.argv[1:]:
+        return shlex.join(["cclik-drake", *sys.argv[1:]])
+    parts = ["cclik-drake", "bench", "--out", str(args.out), "--workers", str(args.workers)]
+    if args.motions:
+        parts += ["--motions", str(args.motions)]
+    parts += ["--methods", ",".join(args.methods), "--tasks",
+              ",".join(str(t) for t in args.tasks)]
+    if args.clips:
+        parts += ["--clips", args.clips]
+    if args.duration is not None:
+        parts += ["--duration", f"{args.duration:g}"]
+    if args.resume:
+        parts.append("--resume")
+    if not args.cost_growth:
+        parts.append("--no-cost-growth")
+    return shlex.join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``bench``."""
+    from cclik_drake.benchmark import BenchOptions, run_benchmark
+    from cclik_drake.paths import motions_dir
+
+    options = BenchOptions(
+        motions=Path(args.motions) if args.motions else motions_dir(),
+        out=Path(args.out), workers=args.workers, methods=tuple(args.methods),
+        tasks=tuple(args.tasks), clips=args.clips, duration=args.duration,
+        resume=args.resume, cost_growth=args.cost_growth,
+        progress=not args.no_progress and sys.stderr.isatty(), command=_command(args))
+    result = run_benchmark(options)
+    ok = len(result.runs) - len(result.failed)
+    main_runs = sum(1 for r in result.runs if r.get("kind") == "main")
+    print(f"{len(result.runs)} runs ({main_runs} benchmark, {len(result.runs) - main_runs} "
+          f"cost-growth): {ok} finished, {len(result.failed)} failed; results in "
+          f"{result.results_path}")
+    for run_record in result.failed:
+        print(f"  failed: {run_record['key']}: {run_record.get('error', '')}")
+    if result.report_path is not None:
+        print(f"wrote {result.report_path} and {len(result.figures)} figures")
+    if result.interrupted:
+        print(f"cclik-drake bench: interrupted; the {ok} finished runs are kept in "
+              f"{result.results_path} (continue with --resume)", file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,713 @@
+"""Drake's own ``DifferentialInverseKinematicsSystem`` as a drop-in for ConstrainedClik.
+
+The ``drake_diffik`` method: the same model, task frames, references, checked pairs,
+controller rate and joint-state integration as :class:`ConstrainedClik`, but the joint
+velocity comes from Drake's QP-based differential IK (OSQP) with hard constraints
+instead of the paper's weighted pseudo-inverse:
+
+.. math::
+
+    \\min_{v} \\; G \\lVert S (V_d - J v) \\rVert^2
+      + \\lVert P (v - k_p (q_{nom} - q)) \\rVert^2
+    \\quad \\text{s.t.} \\quad
+    \\underline{v}(q) \\le v \\le \\overline{v}(q), \\quad
+    \\phi_j + \\frac{\\partial \\phi_j}{\\partial q} v \\, \\Delta t \\ge \\phi_s
+    \\;\\; \\forall j: \\phi_j < d_{infl}
+
+(``LeastSquaresCost`` with position-only axis masks ``S``, ``JointCenteringCost`` in the
+null space ``P`` of ``S J``, ``JointVelocityLimitConstraint`` and ``CollisionConstraint``
+through a ``SceneGraphCollisionChecker`` restricted to the checked pairs).
+"""
+
+# No ``from __future__ import annotations`` here: ``yaml_load_typed`` reads the field
+# types of :class:`DrakeDiffIkConfig` at run time and needs real types, not strings.
+
+import contextlib
+import ctypes
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydrake.common import Parallelism
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.inverse_kinematics import DifferentialInverseKinematicsSystem
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.tree import BodyIndex
+from pydrake.planning import (
+    DofMask,
+    JointLimits,
+    RobotDiagram,
+    RobotDiagramBuilder,
+    SceneGraphCollisionChecker,
+)
+from pydrake.systems.framework import (
+    BasicVector,
+    BusValue,
+    Context,
+    LeafSystem,
+    State,
+    ValueProducer,
+)
+
+from cclik_drake.core.clik import limit_joint_velocity
+from cclik_drake.exceptions import ConfigError, ModelError
+
+# The two helpers below are what add_robot_model does to a plant between parsing and
+# Finalize. RobotDiagramBuilder owns its plant, so add_robot_model itself cannot be
+# used; sharing its helpers keeps this controller's robot identical to everyone else's.
+from cclik_drake.model import (
+    Obstacle,
+    RobotModel,
+    _add_joint_descriptor_frames,
+    _add_obstacles,
+    resolve_model_path,
+)
+from cclik_drake.systems.robot_kinematics import RobotKinematics
+
+if TYPE_CHECKING:
+    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+
+__all__ = [
+    "COMMAND_MODES",
+    "DRAKE_DIFFIK",
+    "NOMINAL_POSTURES",
+    "DrakeDiffIk",
+    "DrakeDiffIkConfig",
+    "load_collision_checker_model",
+]
+
+_log = logging.getLogger(__name__)
+
+DRAKE_DIFFIK = "drake_diffik"
+"""Method name (``clik.method.name``) that selects :class:`DrakeDiffIk`."""
+
+NOMINAL_POSTURES = ("initial", "current", "neutral")
+"""Valid :attr:`DrakeDiffIkConfig.nominal_posture` values."""
+
+COMMAND_MODES = ("velocity", "pose")
+"""Valid :attr:`DrakeDiffIkConfig.command` values."""
+
+# Position-only axis mask of a goal frame: [wx, wy, wz, vx, vy, vz].
+_POSITION_MASK = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+# Stand-in for "no limit" where Drake needs a finite number [m/s or rad/s].
+_UNLIMITED_SPEED = 1e3
+# Overshoot beyond a joint limit counted as a last-resort clamp [rad or m] (as in
+# ConstrainedClik: smaller ones are rounding and are clamped without being counted).
+_CLAMP_COUNT_TOLERANCE = 1e-9
+
+
+@dataclass
+class DrakeDiffIkConfig:
+    """Recipe of Drake's ``DifferentialInverseKinematicsSystem`` (method ``drake_diffik``).
+
+    The defaults are the tuning a user would arrive at for this retargeting problem
+    (see :class:`DrakeDiffIk`): the task command is the paper's CLIK command
+    ``ẋ_r + K e`` (same gains as every other method), the influence distance is the
+    weighting method's 0.15 m and the safety distance a 2 mm margin.
+    """
+
+    # Weight G of the LeastSquaresCost on the task-frame velocities [s²/m²]; Drake advises
+    # ~100x the (unit-weight) JointCenteringCost so the posture term cannot fight the task.
+    cartesian_qp_weight: float = 100.0
+    # Gain k_p of the JointCenteringCost pulling the null space towards the nominal
+    # posture [1/s]; 0 leaves only a minimum-norm null-space velocity.
+    posture_gain: float = 1.0
+    # Nominal posture of the JointCenteringCost: "initial" (the controller's initial,
+    # normally settled, pose), "current" (q itself: a minimum-norm null-space velocity,
+    # like a pseudo-inverse) or "neutral" (the model's default pose).
+    nominal_posture: str = "initial"
+    # Signed distance phi_s every checked pair must keep after a step [m]. With 0 the
+    # linearised constraint holds pairs at contact and OSQP's tolerance leaves
+    # -0.01..-0.2 mm penetrations in up to 14% of the frames of the shared clips; 2 mm
+    # is the smallest margin tried (0, 1, 2, 5 mm) with none, at < 0.02 cm RMS cost.
+    safety_distance: float = 0.002
+    # Pairs farther apart than this get no collision constraint row [m] (the weighting
+    # method's influence distance).
+    influence_distance: float = 0.15
+    # JointVelocityLimitConstraint: distance to a position limit at which the velocity
+    # towards it is zero [rad or m].
+    joint_limit_min_margin: float = 0.0025
+    # ... and from which on the full velocity limit applies [rad or m].
+    joint_limit_influence_margin: float = 0.1
+    # Task command: "velocity" feeds V_d = ẋ_r + K (x_r - x) with the controller's gains
+    # K (the CLIK command of eq 7); "pose" feeds the reference positions and lets Drake
+    # infer V_d = K_VX (x_r - x) / dt (no feed-forward).
+    command: str = "velocity"
+    # K_VX of the "pose" command [-] (1: reach the reference in one step).
+    pose_gain: float = 1.0
+    # Clamp on each component of the inferred V_d of the "pose" command [m/s].
+    pose_speed_limit: float = 3.0
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the field when a value is out of range."""
+
+        def require(ok: bool, what: str, value: object) -> None:
+            if not ok:
+                raise ConfigError(f"expected clik.drake_diffik.{what}, got {value!r}")
+
+        def finite(x: object) -> bool:
+            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+        require(finite(self.cartesian_qp_weight) and self.cartesian_qp_weight > 0,
+                "cartesian_qp_weight > 0", self.cartesian_qp_weight)
+        require(finite(self.posture_gain) and self.posture_gain >= 0,
+                "posture_gain >= 0 [1/s]", self.posture_gain)
+        require(self.nominal_posture in NOMINAL_POSTURES,
+                f"nominal_posture one of {', '.join(NOMINAL_POSTURES)}", self.nominal_posture)
+        require(finite(self.safety_distance), "safety_distance finite [m]",
+                self.safety_distance)
+        require(finite(self.influence_distance)
+                and self.influence_distance > max(self.safety_distance, 0.0),
+                "influence_distance > max(safety_distance, 0) [m]", self.influence_distance)
+        require(finite(self.joint_limit_min_margin) and self.joint_limit_min_margin >= 0,
+                "joint_limit_min_margin >= 0", self.joint_limit_min_margin)
+        require(finite(self.joint_limit_influence_margin)
+                and self.joint_limit_influence_margin > self.joint_limit_min_margin,
+                "joint_limit_influence_margin > joint_limit_min_margin",
+                self.joint_limit_influence_margin)
+        require(self.command in COMMAND_MODES,
+                f"command one of {', '.join(COMMAND_MODES)}", self.command)
+        require(finite(self.pose_gain) and self.pose_gain > 0, "pose_gain > 0",
+                self.pose_gain)
+        require(finite(self.pose_speed_limit) and self.pose_speed_limit > 0,
+                "pose_speed_limit > 0 [m/s]", self.pose_speed_limit)
+
+
+@contextlib.contextmanager
+def _quiet_drake_info() -> Iterator[None]:
+    """Hide Drake's INFO messages (e.g. the checker's context allocation) for a moment."""
+    drake_logger = logging.getLogger("drake")
+    level = drake_logger.level
+    drake_logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        drake_logger.setLevel(level)
+
+
+class _CStdoutSilencer:
+    """Discards what C code prints to the process's stdout while active.
+
+    OSQP 1.0 prints "Polishing not needed - no active set detected at optimal point" on
+    every solve without an active constraint, regardless of its ``verbose`` setting
+    (osqp/osqp#785), and Drake's differential IK gives no way to turn polishing off.
+    Around each solve, file descriptor 1 is pointed at ``/dev/null`` and the C stdio
+    buffer flushed before it is restored, so only that output is dropped.
+    """
+
+    def __init__(self) -> None:
+        try:
+            self._libc = ctypes.CDLL(None)
+            self._devnull = os.open(os.devnull, os.O_WRONLY)
+        except OSError:  # pragma: no cover - no libc / no /dev/null: print instead
+            self._libc = None
+            self._devnull = -1
+
+    @contextlib.contextmanager
+    def active(self) -> Iterator[None]:
+        """Context manager: C-level stdout is discarded inside."""
+        if self._libc is None:
+            yield
+            return
+        try:
+            sys.stdout.flush()
+        except (AttributeError, ValueError):
+            pass
+        saved = os.dup(1)
+        os.dup2(self._devnull, 1)
+        try:
+            yield
+        finally:
+            self._libc.fflush(None)
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+_silencer: _CStdoutSilencer | None = None
+
+
+def _stdout_silencer() -> _CStdoutSilencer:
+    """The process's one silencer (one ``/dev/null`` descriptor, however many systems)."""
+    global _silencer
+    if _silencer is None:
+        _silencer = _CStdoutSilencer()
+    return _silencer
+
+
+def load_collision_checker_model(
+    *, model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = ()
+) -> tuple[RobotDiagram, RobotModel]:
+    """Build a ``RobotDiagram`` (plant + scene graph) of the robot for a collision checker.
+
+    The same model, obstacles and descriptor frames as
+    :func:`cclik_drake.model.load_robot_model`, built with ``RobotDiagramBuilder``
+    because ``SceneGraphCollisionChecker`` requires a ``RobotDiagram``.
+
+    Args:
+        model_path: SDFormat/URDF file; ``None`` for the bundled ``asimo.sdf``.
+        obstacles: Environment geometry welded to the world.
+
+    Returns:
+        ``(robot_diagram, robot_model)``.
+
+    Raises:
+        ModelError: Missing or unparsable model, or a model lacking a task frame.
+        ConfigError: An invalid obstacle.
+    """
+    path = resolve_model_path(model_path)
+    builder = RobotDiagramBuilder(time_step=0.0)
+    plant = builder.plant()
+    try:
+        instances = builder.parser().AddModels(str(path))
+    except RuntimeError as exc:
+        first = next((line for line in str(exc).splitlines() if line.strip()), "")
+        raise ModelError(f"cannot load robot model {path}: {first}") from exc
+    if len(instances) != 1:
+        raise ModelError(f"{path}: expected exactly one model, found {len(instances)}")
+    _add_obstacles(plant, obstacles)
+    _add_joint_descriptor_frames(plant, instances[0])
+    plant.Finalize()
+    diagram = builder.Build()
+    diagram.set_name("drake_diffik_robot")
+    robot = RobotModel(plant=plant, scene_graph=diagram.scene_graph(),
+                       model_instance=instances[0], model_path=path)
+    robot.validate()
+    return diagram, robot
+
+
+def _restrict_to_checked_pairs(checker: SceneGraphCollisionChecker, robot: RobotModel) -> None:
+    """Filter every body pair of the checker except those of the robot's checked pairs.
+
+    The checker works on body pairs; SceneGraph's own geometry filters still apply
+    inside them, so the geometry pairs it reports are exactly ``robot.collision_pairs``.
+
+    Raises:
+        ModelError: A checked pair is one the checker always filters (e.g. welded bodies).
+    """
+    plant = robot.plant
+    nb = plant.num_bodies()
+    wanted = set()
+
+    def body(name: str) -> int:
+        if name == "world":
+            return int(plant.world_body().index())
+        return int(plant.GetBodyByName(name, robot.model_instance).index())
+
+    for pair in robot.collision_pairs:
+        a, b = body(pair.body_a), body(pair.body_b)
+        wanted.add((min(a, b), max(a, b)))
+    matrix = np.ones((nb, nb), dtype=int)
+    np.fill_diagonal(matrix, -1)
+    for a, b in wanted:
+        matrix[a, b] = matrix[b, a] = 0
+    nominal = checker.GetNominalFilteredCollisionMatrix()
+    forced = [(a, b) for a, b in wanted if nominal[a, b] != 0]
+    if forced:
+        names = [f"{plant.get_body(BodyIndex(a)).name()}-{plant.get_body(BodyIndex(b)).name()}"
+                 for a, b in forced]
+        raise ModelError(f"the collision checker always filters checked body pairs {names}")
+    # Entries the checker filters nominally (welds, adjacency) must stay filtered.
+    matrix = np.where(nominal != 0, nominal, matrix)
+    checker.SetCollisionFilterMatrix(matrix)
+
+
+class DrakeDiffIk(LeafSystem):
+    """Drake's ``DifferentialInverseKinematicsSystem`` with the ports of ConstrainedClik.
+
+    Every ``1/rate`` seconds it forms the task command of every descriptor frame
+    (``V_d = ẋ_r + K (x_r − x)``, translation only, the same command and gains
+    ``K`` as :class:`ConstrainedClik`), solves Drake's differential-IK QP for the joint
+    velocity at its joint state ``q``, limits the velocity uniformly to the model's
+    limits (as ConstrainedClik does; the QP already respects them up to OSQP's
+    tolerance), integrates ``q ← q + q̇/rate`` and clamps ``q`` to the joint limits
+    (counted in ``clamp_count``). A failed QP makes Drake command zero velocity; such
+    steps are counted in ``fallback_count``. A descriptor whose reference is NaN/inf is
+    held where it is for that step, as in ConstrainedClik.
+
+    The recipe (:class:`DrakeDiffIkConfig`) is a ``LeastSquaresCost`` on the task frames
+    with position-only axis masks (weight ``cartesian_qp_weight``), a
+    ``JointCenteringCost`` towards ``nominal_posture`` in the null space (needed in the
+    under-constrained 4-task case), a ``JointVelocityLimitConstraint`` on the model's
+    velocity limits times ``joint_velocity_limit_scale`` and a ``CollisionConstraint``
+    (``safety_distance``, ``influence_distance``) through a ``SceneGraphCollisionChecker``
+    whose body pairs are restricted to the checked pairs of :class:`RobotModel`.
+
+    Tuning, as a user would do it (each choice checked on the six shared clips, 8 and 4
+    tasks): the command reuses the CLIK gains (20 1/s) with the reference velocity as
+    feed-forward, so the comparison isolates the solver (Drake's own "pose" command,
+    K_VX (x_r − x)/Δt without feed-forward, tracked worse: up to 26 cm RMS instead of
+    8 cm on the DeepMimic dance); Drake's recommended 100:1 primary:secondary cost
+    ratio (1:1 let the posture term cost up to 3 cm RMS in the 4-task case); the
+    JointCenteringCost pulls towards the settled initial pose ("current", i.e. a
+    minimum-norm null-space velocity, drifted: 9.6 vs 5.9 cm on a 4-task dance;
+    "neutral" was within 0.5 cm of "initial"); the influence distance equals the
+    weighting method's 0.15 m; a 2 mm safety distance (0 leaves sub-millimetre
+    penetrations from the linearisation and OSQP's tolerance).
+
+    The internal DiffIK system has its own context, kept in a scratch cache entry of
+    this system's context (never a Python attribute), so contexts do not share state.
+
+    .. pydrake_system::
+
+        name: DrakeDiffIk
+        input_ports:
+        - reference_position
+        - reference_velocity
+        - measured_state (only with feedback_from_measured)
+        output_ports:
+        - commanded_position
+        - commanded_velocity
+        - desired_state
+        - pair_distance
+        - weights
+        - task_error
+        - counters
+
+    Ports are those of :class:`ConstrainedClik`, except: ``pair_distance`` is the signed
+    distance of every checked pair at the commanded ``q`` (computed on demand, outside
+    the timed step), and ``weights`` is all ones (there is no weighting matrix).
+    ``counters`` is ``[steps, clamp_count, fallback_count, step_time_s]`` with
+    ``fallback_count`` the steps where the QP failed.
+
+    Args:
+        config: Controller parameters (rate, task set, gains, velocity-limit scale,
+            ``drake_diffik`` recipe); ``config.method.name`` should be ``drake_diffik``.
+        model_path: Robot model; default the bundled model.
+        obstacles: Environment obstacles welded to the world.
+        q_initial: (n,) initial joint positions; default the model's neutral pose.
+    """
+
+    def __init__(self, *, config: "ConstrainedClikConfig | None" = None,
+                 model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = (),
+                 q_initial: np.ndarray | None = None) -> None:
+        super().__init__()
+        if config is None:
+            from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+
+            config = ConstrainedClikConfig()
+            config.method.name = DRAKE_DIFFIK
+        config.validate()
+        self._config = config
+        recipe_config = config.drake_diffik
+        self._diffik_config = recipe_config
+        self._task_names = config.resolved_task_names()
+
+        robot_diagram, robot = load_collision_checker_model(model_path=model_path,
+                                                            obstacles=obstacles)
+        with _quiet_drake_info():
+            checker = SceneGraphCollisionChecker(
+                model=robot_diagram, robot_model_instances=[robot.model_instance],
+                edge_step_size=0.05, env_collision_padding=0.0, self_collision_padding=0.0,
+                implicit_context_parallelism=Parallelism(False))
+        robot_diagram = checker.model()
+        _restrict_to_checked_pairs(checker, robot)
+        self._checker = checker  # keeps the checker (and its RobotDiagram) alive
+        self._robot_diagram = robot_diagram
+        self._robot = robot
+        self._kin = RobotKinematics(robot_diagram, robot, self._task_names)
+
+        plant = robot.plant
+        n = plant.num_positions()
+        nt = len(self._task_names)
+        self._n, self._nt, self._np = n, nt, len(robot.collision_pairs)
+        self._dt = 1.0 / config.rate
+        self._last_reference_warning = -np.inf  # [s] see _warn_non_finite_reference
+        gains = np.array([config.task_gains.get(name, config.method.clik.gains)
+                          for name in self._task_names])
+        self._gains = gains  # (nt,) [1/s]
+        scale = config.joint_velocity_limit_scale
+        self._qdot_max = robot.v_limit * scale if scale > 0 else None
+        self._q_lower = np.asarray(robot.q_lower, dtype=float)
+        self._q_upper = np.asarray(robot.q_upper, dtype=float)
+        q0 = np.asarray(robot.q_neutral if q_initial is None else q_initial, dtype=float)
+        if q0.shape != (n,) or not np.all(np.isfinite(q0)):
+            raise ConfigError(f"q_initial must be {n} finite joint positions, got {q0}")
+        q0 = np.clip(q0, self._q_lower, self._q_upper)
+        self._q_neutral = np.asarray(robot.q_neutral, dtype=float)
+
+        self._frame_names = [robot.task_frames[name].scoped_name().to_string()
+                             for name in self._task_names]
+        self._diffik = self._make_diffik_system(checker, robot)
+        self._silencer = _stdout_silencer()
+
+        # q must stay discrete state 0 (settle_initial_pose reads it by index).
+        self._q_index = self.DeclareDiscreteState(q0)
+        self._qdot_index = self.DeclareDiscreteState(n)
+        self._nominal_index = self.DeclareDiscreteState(q0)
+        self._error_index = self.DeclareDiscreteState(3 * nt)
+        self._counters_index = self.DeclareDiscreteState(4)
+
+        self._reference_position = self.DeclareVectorInputPort("reference_position", 3 * nt)
+        self._reference_velocity = self.DeclareVectorInputPort("reference_velocity", 3 * nt)
+        self._measured_state = None
+        if config.feedback_from_measured:
+            self._measured_state = self.DeclareVectorInputPort("measured_state", 2 * n)
+
+        self._robot_context_cache = self.DeclareCacheEntry(
+            description="controller robot context at q",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
+                calc=self._calc_robot_context),
+            prerequisites_of_calc={self.discrete_state_ticket(self._q_index)},
+        )
+        # Scratch storage (no inputs, never invalidated): the DiffIK system's context,
+        # whose input ports are fixed anew at every update.
+        self._diffik_context_scratch = self.DeclareCacheEntry(
+            description="DifferentialInverseKinematicsSystem context (scratch)",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(self._diffik.CreateDefaultContext()),
+                calc=lambda context, value: None),
+            prerequisites_of_calc={self.nothing_ticket()},
+        )
+        if self._measured_state is not None:
+            self._measured_context_cache = self.DeclareCacheEntry(
+                description="controller robot context at the measured q",
+                value_producer=ValueProducer(
+                    allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
+                    calc=self._calc_measured_context),
+                prerequisites_of_calc={self._measured_state.ticket()},
+            )
+
+        self.DeclareStateOutputPort("commanded_position", self._q_index)
+        self.DeclareStateOutputPort("commanded_velocity", self._qdot_index)
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * n, self._calc_desired_state,
+            prerequisites_of_calc={self.discrete_state_ticket(self._q_index),
+                                   self.discrete_state_ticket(self._qdot_index)})
+        self.DeclareVectorOutputPort(
+            "pair_distance", self._np, self._calc_pair_distance,
+            prerequisites_of_calc={self.discrete_state_ticket(self._q_index)})
+        self.DeclareVectorOutputPort("weights", n, self._calc_weights,
+                                     prerequisites_of_calc={self.nothing_ticket()})
+        self.DeclareStateOutputPort("task_error", self._error_index)
+        self.DeclareStateOutputPort("counters", self._counters_index)
+
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+
+    def _make_diffik_system(self, checker: SceneGraphCollisionChecker,
+                            robot: RobotModel) -> DifferentialInverseKinematicsSystem:
+        cfg = self._diffik_config
+        DiffIk = DifferentialInverseKinematicsSystem
+        masks = {name: _POSITION_MASK for name in self._frame_names}
+        recipe = DiffIk.Recipe()
+        recipe.AddIngredient(DiffIk.LeastSquaresCost(DiffIk.LeastSquaresCost.Config(
+            cartesian_qp_weight=cfg.cartesian_qp_weight, cartesian_axis_masks=masks)))
+        recipe.AddIngredient(DiffIk.JointCenteringCost(DiffIk.JointCenteringCost.Config(
+            posture_gain=cfg.posture_gain, cartesian_axis_masks=masks)))
+        plant = robot.plant
+        limits = JointLimits(plant)
+        scale = self._config.joint_velocity_limit_scale
+        v_upper = np.asarray(limits.velocity_upper(), dtype=float)
+        v_lower = np.asarray(limits.velocity_lower(), dtype=float)
+        if scale > 0:
+            v_upper, v_lower = scale * v_upper, scale * v_lower
+        else:  # 0 disables the limit (as in ConstrainedClik); Drake needs finite numbers
+            v_upper = np.full_like(v_upper, _UNLIMITED_SPEED)
+            v_lower = -v_upper
+        limits = JointLimits(limits.position_lower(), limits.position_upper(), v_lower,
+                             v_upper, limits.acceleration_lower(),
+                             limits.acceleration_upper())
+        recipe.AddIngredient(DiffIk.JointVelocityLimitConstraint(
+            DiffIk.JointVelocityLimitConstraint.Config(
+                min_margin=cfg.joint_limit_min_margin,
+                influence_margin=cfg.joint_limit_influence_margin), limits))
+        recipe.AddIngredient(DiffIk.CollisionConstraint(DiffIk.CollisionConstraint.Config(
+            safety_distance=cfg.safety_distance, influence_distance=cfg.influence_distance)))
+        limit = np.concatenate([np.full(3, _UNLIMITED_SPEED), np.full(3, cfg.pose_speed_limit)])
+        return DiffIk(recipe=recipe, task_frame=plant.world_frame().scoped_name().to_string(),
+                      collision_checker=checker, active_dof=DofMask(plant.num_positions(), True),
+                      time_step=self._dt, K_VX=cfg.pose_gain,
+                      Vd_TG_limit=SpatialVelocity(limit))
+
+    # -- accessors -------------------------------------------------------------------
+    @property
+    def config(self) -> "ConstrainedClikConfig":
+        """The configuration (do not mutate)."""
+        return self._config
+
+    @property
+    def task_names(self) -> tuple[str, ...]:
+        """Descriptor names in the order of the stacked ports."""
+        return self._task_names
+
+    @property
+    def robot(self) -> RobotModel:
+        """The controller's robot handles (plant of the collision checker's RobotDiagram)."""
+        return self._robot
+
+    @property
+    def kinematics(self) -> RobotKinematics:
+        """The kinematics/distance evaluator of the controller's robot diagram."""
+        return self._kin
+
+    @property
+    def collision_checker(self) -> SceneGraphCollisionChecker:
+        """The checker used by the CollisionConstraint."""
+        return self._checker
+
+    @property
+    def diffik_system(self) -> DifferentialInverseKinematicsSystem:
+        """The wrapped Drake system (evaluated in this system's own scratch context)."""
+        return self._diffik
+
+    @property
+    def period(self) -> float:
+        """Controller period [s]."""
+        return self._dt
+
+    def get_reference_position_input_port(self):
+        """Input (3 nt): reference descriptor positions [m]."""
+        return self._reference_position
+
+    def get_reference_velocity_input_port(self):
+        """Input (3 nt): reference descriptor velocities [m/s]."""
+        return self._reference_velocity
+
+    def get_measured_state_input_port(self):
+        """Input (2n) ``[q; v]``; exists only with ``feedback_from_measured``."""
+        if self._measured_state is None:
+            raise ConfigError("measured_state input exists only with feedback_from_measured")
+        return self._measured_state
+
+    def get_commanded_position_output_port(self):
+        """Output (n): commanded joint positions."""
+        return self.GetOutputPort("commanded_position")
+
+    def get_commanded_velocity_output_port(self):
+        """Output (n): commanded joint velocities."""
+        return self.GetOutputPort("commanded_velocity")
+
+    def get_desired_state_output_port(self):
+        """Output (2n): ``[q; q̇]`` for a servo plant."""
+        return self.GetOutputPort("desired_state")
+
+    def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
+        """Set the joint state ``q`` (n,) in ``context``; it is also the "initial" posture."""
+        q = np.clip(np.asarray(q, dtype=float), self._q_lower, self._q_upper)
+        context.get_mutable_discrete_state(self._q_index).SetFromVector(q)
+        context.get_mutable_discrete_state(self._nominal_index).SetFromVector(q)
+
+    # -- calculations ----------------------------------------------------------------
+    def _calc_robot_context(self, context: Context, value: AbstractValue) -> None:
+        q = context.get_discrete_state(self._q_index).get_value()
+        self._kin.set_positions(value.get_mutable_value(), q)
+
+    def _calc_measured_context(self, context: Context, value: AbstractValue) -> None:
+        q = self._measured_state.Eval(context)[:self._n]
+        self._kin.set_positions(value.get_mutable_value(), q)
+
+    def _calc_desired_state(self, context: Context, output: BasicVector) -> None:
+        q = context.get_discrete_state(self._q_index).get_value()
+        qdot = context.get_discrete_state(self._qdot_index).get_value()
+        output.SetFromVector(np.concatenate([q, qdot]))
+
+    def _calc_pair_distance(self, context: Context, output: BasicVector) -> None:
+        robot_context = self._robot_context_cache.Eval(context)
+        pairs = self._kin.pair_distances(robot_context, jacobian_distance=-np.inf,
+                                         jacobians=False)
+        output.SetFromVector(pairs.distance)
+
+    def _calc_weights(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(np.ones(self._n))
+
+    def _warn_non_finite_reference(self, t: float, ok: np.ndarray) -> None:
+        # Logging only, not state (as in ConstrainedClik): at most once per second of
+        # simulated time.
+        last = self._last_reference_warning
+        if last <= t < last + 1.0:
+            return
+        self._last_reference_warning = t
+        held = [name for k, name in enumerate(self._task_names) if not ok[k]]
+        _log.warning("non-finite reference for %s at t=%.4f s; holding those descriptors "
+                     "(warning at most once per second)", ", ".join(held), t)
+
+    def _task_command(self, x: np.ndarray, x_ref: np.ndarray,
+                      x_dot_ref: np.ndarray) -> BusValue:
+        """BusValue of desired velocities ("velocity") or poses ("pose") per goal frame."""
+        bus = BusValue()
+        if self._diffik_config.command == "pose":
+            for k, frame_name in enumerate(self._frame_names):
+                bus.Set(frame_name, AbstractValue.Make(RigidTransform(x_ref[k])))
+            return bus
+        v = x_dot_ref + self._gains[:, None] * (x_ref - x)  # (nt, 3) [m/s]
+        zero = np.zeros(3)
+        for k, frame_name in enumerate(self._frame_names):
+            bus.Set(frame_name, AbstractValue.Make(SpatialVelocity(zero, v[k])))
+        return bus
+
+    def _update(self, context: Context, state: State) -> None:
+        started = time.perf_counter()
+        q = context.get_discrete_state(self._q_index).get_value().copy()
+        robot_context = self._robot_context_cache.Eval(context)
+        if self._measured_state is not None:
+            q_feedback = np.asarray(self._measured_state.Eval(context)[:self._n], dtype=float)
+            if np.all(np.isfinite(q_feedback)):
+                robot_context = self._measured_context_cache.Eval(context)
+                q = q_feedback.copy()
+        x_ref = np.asarray(self._reference_position.Eval(context), dtype=float)
+        x_dot_ref = np.asarray(self._reference_velocity.Eval(context), dtype=float)
+        counters = context.get_discrete_state(self._counters_index).get_value().copy()
+        x = self._kin.task_positions(robot_context)  # (nt, 3)
+        # As in ConstrainedClik: a descriptor with a non-finite reference position is held
+        # where it is (no error, no feed-forward); a non-finite velocity alone drops the
+        # feed-forward; the other descriptors and the constraints keep acting.
+        x_ref = x_ref.reshape(-1, 3)
+        x_dot_ref = x_dot_ref.reshape(-1, 3)
+        position_ok = np.isfinite(x_ref).all(axis=1)  # (nt,)
+        velocity_ok = np.isfinite(x_dot_ref).all(axis=1)
+        if not (position_ok.all() and velocity_ok.all()):
+            self._warn_non_finite_reference(context.get_time(), position_ok & velocity_ok)
+            x_ref = np.where(position_ok[:, None], x_ref, x)
+            x_dot_ref = np.where((position_ok & velocity_ok)[:, None], x_dot_ref, 0.0)
+        error = (x_ref - x).reshape(-1)
+        bus = self._task_command(x, x_ref, x_dot_ref)
+        qdot = self._solve(context, q, bus)
+        fallback = False
+        if not np.any(qdot) and np.any(error):
+            fallback = True  # Drake returns exactly zero when the QP fails
+            _log.debug("drake_diffik QP failed at t=%.4f", context.get_time())
+        if self._qdot_max is not None:
+            qdot, _ = limit_joint_velocity(qdot, self._qdot_max)
+        q_next = q + self._dt * qdot
+        q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
+        if np.any(np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE):
+            counters[1] += 1
+            _log.debug("joint clamp at t=%.4f", context.get_time())
+        counters[0] += 1
+        counters[2] += int(fallback)
+        counters[3] = time.perf_counter() - started
+        state.get_mutable_discrete_state(self._q_index).SetFromVector(q_clamped)
+        state.get_mutable_discrete_state(self._qdot_index).SetFromVector(
+            (q_clamped - q) / self._dt)
+        state.get_mutable_discrete_state(self._error_index).SetFromVector(error)
+        state.get_mutable_discrete_state(self._counters_index).SetFromVector(counters)
+
+    def _solve(self, context: Context, q: np.ndarray, bus: BusValue) -> np.ndarray:
+        """Evaluate the wrapped DiffIK system at ``q`` for the command ``bus``."""
+        diffik = self._diffik
+        diffik_context = self._diffik_context_scratch.Eval(context)
+        posture = self._diffik_config.nominal_posture
+        if posture == "current":
+            nominal = q
+        elif posture == "neutral":
+            nominal = self._q_neutral
+        else:
+            nominal = context.get_discrete_state(self._nominal_index).get_value()
+        diffik.get_input_port_position().FixValue(diffik_context, q)
+        diffik.get_input_port_nominal_posture().FixValue(diffik_context, nominal)
+        if self._diffik_config.command == "pose":
+            diffik.get_input_port_desired_cartesian_poses().FixValue(diffik_context, bus)
+        else:
+            diffik.get_input_port_desired_cartesian_velocities().FixValue(diffik_context, bus)
+        with self._silencer.active():
+            v = diffik.get_output_port_commanded_velocity().Eval(diffik_context)
+        v = np.asarray(v, dtype=float).copy()
+        return v if np.all(np.isfinite(v)) else np.zeros(self._n)
