@@ -50,6 +50,9 @@ __all__ = [
 _logger = logging.getLogger(__name__)
 
 #: Valid values of :attr:`MethodConfig.name`.
+DELTA_RULES = ("gradient_change", "predicted_motion")
+"""Valid ``WeightingConfig.delta_rule`` values (see the field's comment)."""
+
 METHOD_NAMES = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid")
 
 
@@ -118,6 +121,13 @@ class WeightingConfig:
     use_joint_limits: bool = True
     # Cap on every diagonal entry of the composite W (eq 22) [-].
     max_weight: float = MAX_WEIGHT
+    # How "moving toward the constraint" is decided in eqs 10 and 16:
+    # "gradient_change" (the paper: Delta|dH/dq_i|, Delta|dP/dq_i| >= 0 against the
+    # previous step) or "predicted_motion" (a deviation: joint i is weighted when its
+    # motion in the unweighted solution J+ (x_dot_r + K e) increases H or P_j, i.e.
+    # sign(dP/dq_i * qdot_i) > 0; no history, no flicker while a pair is held at a
+    # constant distance).
+    delta_rule: str = "gradient_change"
 
     def validate(self) -> None:
         """Raises ConfigError when a field is out of range."""
@@ -136,6 +146,11 @@ class WeightingConfig:
             _finite(self.max_weight) and self.max_weight >= 1,
             "weighting.max_weight >= 1",
             self.max_weight,
+        )
+        _require(
+            self.delta_rule in DELTA_RULES,
+            f"weighting.delta_rule one of {', '.join(DELTA_RULES)}",
+            self.delta_rule,
         )
 
 
@@ -397,14 +412,26 @@ def _check_input(inp: StepInput) -> _Checked:
     )
 
 
+def _predicted_weights(grad: NDArray[np.float64], qdot0: NDArray[np.float64]
+                       ) -> NDArray[np.float64]:
+    """``delta_rule="predicted_motion"``: 1 + |g_i| where q̇0_i increases the potential."""
+    return np.where(grad * qdot0 > 0.0, 1.0 + np.abs(grad), 1.0)
+
+
 def _weights(
-    cfg: WeightingConfig, x: _Checked, num_checked_pairs: int, history: StepHistory
+    cfg: WeightingConfig, x: _Checked, num_checked_pairs: int, history: StepHistory,
+    damping: float = 0.0,
 ) -> tuple[NDArray[np.float64], StepHistory]:
     """Composite W of eqs 10, 16, 21-23 and the history for the next step."""
     n = x.q.shape[0]
+    predicted = cfg.delta_rule == "predicted_motion"
+    if predicted:
+        v0 = stack_task_command(x.x_dot_ref, x.error, x.gains)  # (m,)
+        qdot0 = solve_weighted_damped(x.J, None, damping, v0)  # (n,) unweighted intent
     if cfg.use_joint_limits:
         grad_H = joint_limit_gradient(x.q, x.q_min, x.q_max)  # (n,)
-        w_jl = joint_limit_weights(grad_H, history.prev_abs_grad_H)  # (n,)
+        w_jl = (_predicted_weights(grad_H, qdot0) if predicted
+                else joint_limit_weights(grad_H, history.prev_abs_grad_H))  # (n,)
         prev_H = np.abs(grad_H)
     else:
         w_jl = np.ones(n)
@@ -415,7 +442,8 @@ def _weights(
         grad_P = collision_gradient(d_j, g_j, cfg.rho, cfg.alpha, cfg.beta, cfg.distance_floor)
         prev_P[key] = np.abs(grad_P)
         if d_j <= cfg.influence_distance:
-            rows.append(collision_weights(grad_P, history.prev_abs_grad_P.get(key)))
+            rows.append(_predicted_weights(grad_P, qdot0) if predicted
+                        else collision_weights(grad_P, history.prev_abs_grad_P.get(key)))
     W_pairs = np.array(rows).reshape(len(rows), n)  # (k_near, n)
     w = composite_weights(w_jl, W_pairs, num_checked_pairs, max_weight=cfg.max_weight)
     return w, StepHistory(prev_abs_grad_H=prev_H, prev_abs_grad_P=prev_P)
@@ -545,7 +573,8 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
     k = len(x.keys)
     new_history = _EMPTY_HISTORY
     if name in ("weighting", "hybrid"):
-        w, new_history = _weights(config.weighting, x, int(inp.num_checked_pairs), history)
+        w, new_history = _weights(config.weighting, x, int(inp.num_checked_pairs), history,
+                                  damping=c.damping)
     else:
         w = np.ones(n)
     lam = damping_schedule(

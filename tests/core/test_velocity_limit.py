@@ -54,3 +54,32 @@ def test_clik_step_with_limit_keeps_virtual_surface_guarantee():
         result = clik_step(MethodConfig(name="hybrid"), inp)
         assert np.all(np.abs(result.qdot) <= 0.5 + 1e-12)
         assert g @ result.qdot >= -1e-9
+
+
+def test_predicted_motion_delta_rule_weights_only_joints_moving_toward_the_pair():
+    """delta_rule='predicted_motion': w_i > 1 exactly where q̇0_i · ∂P/∂q_i > 0."""
+    from cclik_drake.core.collision_weighting import collision_gradient
+    from cclik_drake.core.pseudo_inverse import solve_weighted_damped
+
+    rng = np.random.default_rng(5)
+    n, m = 6, 3
+    J = rng.standard_normal((m, n))
+    g = rng.standard_normal(n)
+    x_dot_ref = rng.standard_normal(m)
+    config = MethodConfig(name="weighting")
+    config.weighting.delta_rule = "predicted_motion"
+    config.weighting.use_joint_limits = False
+    inp = StepInput(
+        q=np.zeros(n), q_min=-np.ones(n), q_max=np.ones(n), J=J, x_dot_ref=x_dot_ref,
+        error=np.zeros(m), gains=np.ones(m), pair_keys=("p",),
+        pair_distance=np.array([0.03]), pair_gradient=g[None, :],
+        pair_normal=np.array([[1.0, 0.0, 0.0]]), pair_targets=[[]], num_checked_pairs=1,
+        dt=0.005)
+    w = clik_step(config, inp).w
+    qdot0 = solve_weighted_damped(J, None, config.clik.damping, x_dot_ref)
+    grad_P = collision_gradient(0.03, g, 1.0, 50.0, 2.0, 1e-3)
+    toward = grad_P * qdot0 > 0
+    assert toward.any() and (~toward).any()
+    # N_c = 1: W = (W_JL + W_COL)/2 with W_JL = I.
+    np.testing.assert_allclose(w[~toward], 1.0)
+    np.testing.assert_allclose(w[toward], 1.0 + np.abs(grad_P[toward]) / 2)
