@@ -8,35 +8,80 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_output_path", "atomic_write_bytes", "atomic_write_text"]
+from cclik_drake.exceptions import OutputFileError
+
+__all__ = ["atomic_output_path", "atomic_write_bytes", "atomic_write_text",
+           "atomic_write_with", "check_output_path"]
+
+
+def _reason(error: OSError) -> str:
+    return error.strerror or str(error) or type(error).__name__
+
+
+def check_output_path(path: str | os.PathLike[str]) -> Path:
+    """Fail early, before any work, when ``path`` cannot become an output file.
+
+    Returns:
+        ``path`` as a Path.
+
+    Raises:
+        OutputFileError: ``path`` is a folder, or the nearest existing ancestor of its
+            folder is not a folder (the folders that do not exist yet are created when
+            the file is written).
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutputFileError(target, "is a folder; expected a file name")
+    for ancestor in target.parents:
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise OutputFileError(target, f"cannot create it: {ancestor} is not a folder")
+            break
+    return target
 
 
 @contextlib.contextmanager
 def atomic_output_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto ``path`` on success.
 
-    On any exception the temporary file is removed and ``path`` is left untouched, so a
-    reader never sees a partially written file.
+    On any exception (``KeyboardInterrupt`` included) the temporary file is removed and
+    ``path`` is left untouched (an older file there survives whole), so a reader never
+    sees a partially written file.
 
     Args:
         path: Final destination.
         suffix: Suffix for the temporary file (some writers, e.g. ``numpy.savez``, append
             their own extension unless the name already ends with it).
+
+    Raises:
+        OutputFileError: The folder cannot be created, the target is a folder, or writing
+            or renaming fails with an ``OSError`` (one line naming the file).
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp",
-                                    dir=target.parent)
+    target = check_output_path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp",
+                                        dir=target.parent)
+    except OSError as error:
+        raise OutputFileError(target, f"cannot write here: {_reason(error)}") from error
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        yield tmp
-        if tmp.exists():
-            # mkstemp creates 0600 files; give the result the usual umask-based mode.
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
+        try:
+            yield tmp
+        except OutputFileError:
+            raise
+        except OSError as error:
+            raise OutputFileError(target, f"writing failed: {_reason(error)}") from error
+        try:
+            if tmp.exists():
+                # mkstemp creates 0600 files; give the result the usual umask-based mode.
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, target)
+        except OSError as error:
+            raise OutputFileError(target, f"cannot replace it: {_reason(error)}") from error
     finally:
         if tmp.exists():
             tmp.unlink()

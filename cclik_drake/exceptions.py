@@ -10,6 +10,7 @@ __all__ = [
     "InputFileError",
     "JointMapError",
     "ModelError",
+    "OutputFileError",
 ]
 
 
@@ -58,3 +59,22 @@ class ModelError(CclikError):
 
 class JointMapError(CclikError):
     """A joint map names joints that the motion's skeleton does not have."""
+
+
+class OutputFileError(CclikError, OSError):
+    """An output file cannot be written (its folder is a file, it is a folder, disk full).
+
+    Also an ``OSError``, so code catching the original write error still catches it.
+
+    Args:
+        path: The file that was to be written.
+        message: What went wrong and what was expected (one line).
+    """
+
+    def __init__(self, path: str | PathLike[str], message: str) -> None:
+        self.path = str(path)
+        self.message = message
+        super().__init__(f"{self.path}: {message}")
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}"

@@ -411,8 +411,12 @@ def resolve_model_path(model_path: str | Path | None = None) -> Path:
         ModelError: The file does not exist or is not a regular file.
     """
     path = DEFAULT_MODEL_PATH if model_path is None else Path(model_path).expanduser()
+    if path.is_dir():
+        raise ModelError(f"robot model {path} is a directory; expected an SDFormat (.sdf) or "
+                         "URDF file")
     if not path.is_file():
-        raise ModelError(f"robot model file not found: {path}")
+        raise ModelError(f"robot model file not found: {path}; expected an SDFormat (.sdf) "
+                         "or URDF file")
     return path.resolve()
 
 
@@ -481,7 +485,8 @@ def add_robot_model(
     try:
         instances = Parser(plant).AddModels(str(path))
     except RuntimeError as exc:
-        raise ModelError(f"cannot load robot model {path}: {_first_line(exc)}") from exc
+        raise ModelError(f"cannot load robot model {path} (expected SDFormat or URDF): "
+                         f"{_first_line(exc)}") from exc
     if len(instances) != 1:
         raise ModelError(f"{path}: expected exactly one model, found {len(instances)}")
     instance = instances[0]

@@ -261,7 +261,7 @@ class RunRecord:
         if not np.all(np.isfinite(self.q)):
             bad = np.argwhere(~np.isfinite(self.q))[0]
             raise RunRecordError(
-                "q", f"non-finite value at frame {bad[0]}, joint {self.joint_names[bad[1]]!r}")
+                "q", f"non-finite value at frame {bad[0]}, joint {str(self.joint_names[bad[1]])!r}")
         self._check_shape("x_ref", (n, nt, 3))
         self._check_shape("x", (n, nt, 3))
         self._check_shape("pair_distance", (n, npairs))
@@ -363,8 +363,13 @@ class RunRecord:
                 non-finite values. ``field`` names the offending key.
         """
         p = Path(path)
+        if p.is_dir():
+            raise InputFileError(p, "is a directory; expected a RUN.npz file")
         if not p.is_file():
             raise InputFileError(p, "file not found")
+        if not zipfile.is_zipfile(p):  # numpy would try (and refuse) to unpickle it
+            raise InputFileError(p, "not a .npz archive; expected a RUN.npz written by "
+                                 "'cclik-drake retarget'")
         values: dict[str, Any] = {}
         try:
             with np.load(p, allow_pickle=False) as data:

@@ -2,15 +2,18 @@
 
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.model import Obstacle
 from cclik_drake.paths import DEFAULT_MODEL_PATH, PROJECT_ROOT, motions_dir
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+from cclik_drake.typed_yaml import load_typed_yaml, read_yaml_mapping
 
 __all__ = [
     "DEFAULT_MOTION",
@@ -28,6 +31,7 @@ DEFAULT_MOTION = "default"
 """Motion name of the embedded synthetic default motion."""
 
 _MOTIONS_PREFIX = "motions:"
+_WHAT = "scenario YAML file"
 
 
 @dataclass
@@ -108,6 +112,15 @@ class Scenario:
             raise ConfigError("reference.settle_time must be >= 0")
         if self.visualization.publish_period <= 0:
             raise ConfigError("visualization.publish_period must be > 0")
+        if math.isnan(self.duration):
+            raise ConfigError("duration must be a number of seconds (negative: whole clip)")
+        ref = self.reference
+        if ref.start >= 0 and ref.end >= 0 and ref.end <= ref.start:
+            raise ConfigError(f"reference.end ({ref.end}) must be after reference.start "
+                              f"({ref.start})")
+        for obstacle in self.obstacles:
+            obstacle.make_shape()
+            obstacle.pose()
 
 
 def resolve_model_path(model: str) -> Path:
@@ -138,17 +151,8 @@ def load_scenarios(path: str | Path) -> dict[str, Scenario]:
         InputFileError: unreadable file, unknown keys or wrong types (one line).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputFileError(path, "scenario file not found (expected a YAML file)")
-    try:
-        import yaml
-
-        raw = yaml.safe_load(path.read_text())
-    except Exception as exc:  # noqa: BLE001 - any parse problem is a bad file
-        raise InputFileError(path, f"not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(raw, dict) or not raw:
-        raise InputFileError(path, "expected a mapping of scenario names to scenarios")
-    return {name: load_scenario(path, name) for name in raw}
+    _, root = read_yaml_mapping(path, _WHAT, allow_empty=False)
+    return {str(key.value): load_scenario(path, str(key.value)) for key, _ in root.value}
 
 
 def load_scenario(path: str | Path, name: str | None = None, *,
@@ -159,18 +163,30 @@ def load_scenario(path: str | Path, name: str | None = None, *,
         path: YAML file.
         name: Top-level key of the scenario; None loads the file's root as a scenario.
         overrides: Optional YAML text applied on top (like Drake's ``--scenario_text``).
+
+    Raises:
+        InputFileError: Missing, unreadable, empty or binary file, invalid YAML, unknown
+            keys, wrong types or invalid values; one line naming the file and, where
+            known, the line and the dotted field.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputFileError(path, "scenario file not found (expected a YAML file)")
-    try:
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name,
-                                   defaults=Scenario())
-        if overrides:
+    if name is None:
+        _, root = read_yaml_mapping(path, _WHAT)
+        names = [str(key.value) for key, _ in root.value]
+        fields = {f.name for f in dataclasses.fields(Scenario)}
+        if names and not set(names) & fields and all(
+                isinstance(value, yaml.MappingNode) or value.tag.endswith(":null")
+                for _, value in root.value):
+            raise InputFileError(path, f"holds {len(names)} named scenario(s), "
+                                 f"{', '.join(names)}; choose one by name")
+    scenario = load_typed_yaml(path, schema=Scenario, what=_WHAT, child_name=name,
+                               defaults=Scenario())
+    if overrides:
+        try:
             scenario = yaml_load_typed(schema=Scenario, data=overrides, defaults=scenario)
-    except Exception as exc:  # noqa: BLE001 - Drake raises RuntimeError with details
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputFileError(path, message, field=name) from None
+        except Exception as exc:  # noqa: BLE001 - Drake raises RuntimeError with details
+            message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InputFileError(path, f"overrides: {message}", field=name) from None
     try:
         scenario.validate()
     except ConfigError as exc:

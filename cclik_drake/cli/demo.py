@@ -45,10 +45,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _check_output_paths(out: Path, html: Path | None) -> None:
+    from cclik_drake.atomic_io import check_output_path
+
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} exists and is not a folder")
+    for ancestor in out.parents:
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise ConfigError(f"--out {out}: cannot create it, {ancestor} is not a folder")
+            break
     if html is not None and html.is_dir():
         raise ConfigError(f"--html {html} is a folder; expected a file name")
+    if html is not None:
+        check_output_path(html)
 
 
 def run(args: argparse.Namespace) -> int:

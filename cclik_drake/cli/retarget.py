@@ -24,9 +24,11 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``retarget``."""
+    from cclik_drake.atomic_io import check_output_path
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
+    check_output_path(args.out)  # before the run, not after it
     scenario = scenario_from_args(args, motion=args.motion)
     result = run_scenario(scenario, progress=not args.no_progress and sys.stderr.isatty())
     result.record.save(args.out)

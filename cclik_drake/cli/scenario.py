@@ -60,15 +60,23 @@ def add_parser(subparsers) -> None:
 
 
 def _is_single_scenario(path: Path) -> bool:
-    """Whether the file's root is one scenario (its keys are Scenario fields)."""
+    """Whether the file's root is one scenario rather than a mapping of named ones.
+
+    It is one scenario when a top-level key is a Scenario field or a top-level value is
+    not a mapping (named scenarios are mappings), so a misspelt field of a one-scenario
+    file is reported as an unknown key rather than as a scenario name.
+    """
     import yaml
 
     try:
         raw = yaml.safe_load(path.read_text())
     except Exception:  # noqa: BLE001 - load_scenarios reports the parse error
         return False
+    if not isinstance(raw, dict) or not raw:
+        return False
     fields = {f.name for f in dataclasses.fields(Scenario)}
-    return isinstance(raw, dict) and bool(raw) and set(raw) <= fields
+    return bool(set(raw) & fields) or any(
+        not isinstance(value, dict | None) for value in raw.values())
 
 
 def select_scenario(path: str | Path, name: str | None) -> tuple[str, Scenario]:
@@ -110,9 +118,12 @@ def _synopsis(scenario: Scenario) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from cclik_drake.atomic_io import check_output_path
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
+    if args.out:
+        check_output_path(args.out)  # before the run, not after it
     name, scenario = select_scenario(args.file, args.name)
     if args.duration is not None:
         if args.duration <= 0:

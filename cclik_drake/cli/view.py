@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         visualizer.Finalize()
     except RuntimeError as exc:
         first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "parse error")
-        raise ModelError(f"cannot load robot model {path}: {first}") from exc
+        raise ModelError(f"cannot load robot model {path} (expected SDFormat or URDF): "
+                         f"{first}") from exc
     # The URL is the command's output, so it goes to stdout rather than to the log.
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
     if not loop_once:

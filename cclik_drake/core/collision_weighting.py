@@ -91,9 +91,20 @@ def collision_potential_derivative(
         -\\rho\\, e^{-\\alpha \\bar d} \\bar d^{-\\beta} (\\beta \\bar d^{-1} + \\alpha),
         \\qquad \\bar d = \\max(d, d_{floor}).
 
-    Deviation: below the floor this is eq 18 *at the floor* (not the zero slope of
-    the clamped P), so a penetrating pair keeps the steepest finite gradient and the
-    largest weight.
+    Deviation: below the floor (touching or penetrating) it is the first-order (C^1)
+    extension of eq 18 from the floor (not the zero slope of the clamped P),
+
+    .. math::
+
+        \\frac{\\partial P}{\\partial d}(d) = P'(d_{floor}) - P''(d_{floor})(d_{floor} - d),
+        \\qquad d < d_{floor},
+
+    finite, equal to eq 18 at the floor and growing in magnitude with the penetration
+    depth. A constant slope there would make :math:`\\Delta|\\partial P/\\partial q_i|`
+    of eq 16 reflect only the change of :math:`\\partial d/\\partial q`, so a pair going
+    deeper could read as "moving away" and lose its weight (a start in penetration was
+    driven deeper by the weighting method); with the extension, deeper reads as
+    approaching and shallower as moving away.
 
     Args:
         d: Minimum distance(s), any shape [m].
@@ -109,8 +120,15 @@ def collision_potential_derivative(
         ConfigError: When a parameter is not > 0.
     """
     _check_potential_parameters(rho, alpha, beta, d_floor)
-    db = np.maximum(np.asarray(d, dtype=float), d_floor)
-    return _as_output(-rho * np.exp(-alpha * db) * db**-beta * (beta / db + alpha))
+    d = np.asarray(d, dtype=float)
+    db = np.maximum(d, d_floor)
+    slope = -rho * np.exp(-alpha * db) * db**-beta * (beta / db + alpha)
+    f = d_floor
+    p_floor = rho * np.exp(-alpha * f) * f**-beta
+    curvature = p_floor * ((beta / f + alpha) ** 2 + beta / f**2)  # d2P/dd2 at the floor
+    below = d < f
+    slope = np.where(below, -p_floor * (beta / f + alpha) - curvature * (f - d), slope)
+    return _as_output(slope)
 
 
 def distance_gradient(

@@ -36,7 +36,7 @@ import numpy as np
 
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.motion.bvh import Y_UP_TO_Z_UP, elementary_rotations
-from cclik_drake.motion.clip import MotionClip, read_text_file
+from cclik_drake.motion.clip import MotionClip, check_joint_positions, read_text_file
 
 __all__ = ["DEFAULT_AMC_FRAME_TIME", "read_asf_amc"]
 
@@ -351,9 +351,7 @@ def read_asf_amc(asf_path: str | PathLike[str], amc_path: str | PathLike[str], *
     names = ("root", *skeleton.order)
     index = {n: i for i, n in enumerate(names)}
     positions = np.stack([world_p[n] for n in names], axis=1) * scale
-    if not np.all(np.isfinite(positions)):
-        raise InputFileError(amc_source, "joint positions overflow (values too large)",
-                             field="AMC")
+    check_joint_positions(positions, amc_source, field="AMC")
     return MotionClip(
         joint_names=names,
         parents=(-1, *(index[skeleton.bones[n].parent] for n in skeleton.order)),

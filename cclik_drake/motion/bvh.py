@@ -33,7 +33,7 @@ from os import PathLike
 import numpy as np
 
 from cclik_drake.exceptions import ConfigError, InputFileError
-from cclik_drake.motion.clip import MotionClip, read_text_file
+from cclik_drake.motion.clip import MotionClip, check_joint_positions, read_text_file
 
 __all__ = [
     "Y_UP_TO_Z_UP",
@@ -427,7 +427,9 @@ def parse_bvh(text: str, source: str = "<string>", *, unit_scale: float | None =
             raise InputFileError(source, "joint positions overflow (values too large)",
                                  field="MOTION")
         scale = detect_unit_scale(raw[0], source) if unit_scale is None else float(unit_scale)
-        positions = (raw @ Y_UP_TO_Z_UP.T) * scale
+        with np.errstate(all="ignore"):
+            positions = (raw @ Y_UP_TO_Z_UP.T) * scale
+        check_joint_positions(positions, source, field="MOTION")
         names = [joint.name for joint in joints]
         return MotionClip(
             joint_names=tuple(names),

@@ -13,10 +13,15 @@ import numpy as np
 
 from cclik_drake.exceptions import ConfigError, InputFileError, JointMapError
 
-__all__ = ["RIGS", "MotionClip", "close_matches_hint", "read_text_file"]
+__all__ = ["MAX_JOINT_COORDINATE", "RIGS", "MotionClip", "check_joint_positions",
+           "close_matches_hint", "read_text_file"]
 
 RIGS: tuple[str, ...] = ("cc", "cmu", "deepmimic", "asf", "synthetic", "unknown")
 """Values of :attr:`MotionClip.rig`: which skeleton convention a clip comes from."""
+
+MAX_JOINT_COORDINATE = 1.0e5
+"""[m] Largest joint coordinate a reader accepts. No capture volume is 100 km wide, so a
+larger value is corrupt data (it would also overflow the filtering and scaling)."""
 
 _TIME_TOLERANCE = 1e-9  # [s] slack when comparing frame times with slice bounds
 
@@ -80,6 +85,33 @@ def read_text_file(path: str | PathLike[str], what: str) -> str:
     if control > max(8, len(text) // 100):
         raise InputFileError(p, f"binary data; expected a text {what}")
     return text
+
+
+def check_joint_positions(positions: np.ndarray, source: str, *, field: str) -> None:
+    """Reject joint positions that are not finite or not plausibly metres of mocap.
+
+    Args:
+        positions: (N, J, 3) world joint positions [m].
+        source: File name for the message.
+        field: Section of the file holding the frames, for the message.
+
+    Raises:
+        InputFileError: A position is NaN/inf or a coordinate exceeds
+            :data:`MAX_JOINT_COORDINATE`; the message names the first such frame.
+    """
+    with np.errstate(all="ignore"):
+        magnitude = np.abs(np.asarray(positions, dtype=np.float64)).reshape(
+            len(positions), -1).max(axis=1, initial=0.0)  # (N,), NaN propagates
+    if not np.all(np.isfinite(magnitude)):
+        frame = int(np.argmax(~np.isfinite(magnitude)))
+        raise InputFileError(source, f"joint positions overflow in frame {frame + 1} "
+                             "(values too large)", field=field)
+    if np.any(magnitude > MAX_JOINT_COORDINATE):
+        frame = int(np.argmax(magnitude > MAX_JOINT_COORDINATE))
+        raise InputFileError(
+            source, f"implausible joint position {magnitude[frame]:.3g} m in frame "
+            f"{frame + 1}; expected coordinates within {MAX_JOINT_COORDINATE:g} m",
+            field=field)
 
 
 @dataclass(frozen=True, eq=False)  # array fields: compare by identity

@@ -27,7 +27,7 @@ import numpy as np
 
 from cclik_drake.exceptions import InputFileError
 from cclik_drake.motion.bvh import Y_UP_TO_Z_UP
-from cclik_drake.motion.clip import MotionClip, read_text_file
+from cclik_drake.motion.clip import MotionClip, check_joint_positions, read_text_file
 
 __all__ = ["DEFAULT_CHARACTER_NAME", "DeepMimicCharacter", "read_deepmimic",
            "read_deepmimic_character"]
@@ -69,7 +69,10 @@ class DeepMimicCharacter:
 def _number(value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise TypeError
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond float range: reported as non-finite
+        return math.inf if value > 0 else -math.inf
 
 
 def read_deepmimic_character(path: str | PathLike[str]) -> DeepMimicCharacter:
@@ -109,7 +112,7 @@ def read_deepmimic_character(path: str | PathLike[str]) -> DeepMimicCharacter:
             kind = str(joint["Type"]).lower()
             offset = [_number(joint[f"Attach{a}"]) for a in "XYZ"]
             theta = [_number(joint.get(f"AttachTheta{a}", 0.0)) for a in "XYZ"]
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise InputFileError(source, "expected ID, Name, Type, Parent and AttachX/Y/Z "
                                  "numbers", field=where) from None
         if name in names:
@@ -177,13 +180,17 @@ def _row_lines(text: str) -> list[int]:
 def _normalised(q: np.ndarray, source: str, what: str,
                 row_line: Callable[[int], int | None]) -> np.ndarray:
     """(N, 4) quaternions scaled to unit length; a zero one is an InputFileError."""
-    norms = np.linalg.norm(q, axis=1)
-    bad = norms < 1e-6
+    # Divide by the largest component first, so 1e308-sized values do not overflow.
+    largest = np.max(np.abs(q), axis=1)  # (N,)
+    with np.errstate(all="ignore"):
+        scaled = q / np.where(largest > 0.0, largest, 1.0)[:, None]
+        norms = np.linalg.norm(scaled, axis=1)  # in [1, 2], or 0 for a zero quaternion
+        bad = largest * norms < 1e-6
     if bad.any():
         row = int(np.argmax(bad))
         raise InputFileError(source, f"zero quaternion for {what} in frame row {row + 1}",
                              line=row_line(row), field="Frames")
-    return q / norms[:, None]
+    return scaled / norms[:, None]
 
 
 def read_deepmimic(motion_path: str | PathLike[str],
@@ -283,9 +290,7 @@ def read_deepmimic(motion_path: str | PathLike[str],
         parent_R = rotations[:, parent]
         positions[:, j] = positions[:, parent] + parent_R @ character.attach[j]
         rotations[:, j] = parent_R @ local
-    if not np.all(np.isfinite(positions)):
-        raise InputFileError(source, "joint positions overflow (values too large)",
-                             field="Frames")
+    check_joint_positions(positions, source, field="Frames")
     return MotionClip(
         joint_names=character.names,
         parents=character.parents,

@@ -29,7 +29,7 @@ A YAML joint map file looks like::
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from os import PathLike
 
 import numpy as np
@@ -56,10 +56,13 @@ class JointMap:
     Attributes:
         rig: Name of the rig (e.g. ``"cc"``).
         joints: Descriptor name -> joint name in the clip.
+        source: The YAML file the map was read from (``""`` for a built-in map); named
+            in errors about the map.
     """
 
     rig: str
     joints: dict[str, str]
+    source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.joints if k not in DESCRIPTORS]
@@ -163,7 +166,7 @@ def load_joint_map(path: str | PathLike[str]) -> JointMap:
         raise InputFileError(path, f"missing descriptor {missing[0]!r}; every one of "
                              f"{', '.join(DESCRIPTORS)} needs a joint",
                              field=f"joints.{missing[0]}")
-    return JointMap(rig, {d: joints[d] for d in DESCRIPTORS})
+    return JointMap(rig, {d: joints[d] for d in DESCRIPTORS}, source=str(path))
 
 
 def descriptor_positions(clip: MotionClip, joint_map: JointMap,
@@ -180,14 +183,15 @@ def descriptor_positions(clip: MotionClip, joint_map: JointMap,
 
     Raises:
         JointMapError: A descriptor is unmapped or its joint is not in the clip (the
-            message names the joint and lists close matches).
+            message names the map's file, if any, the joint, and lists close matches).
     """
     indices = []
     for descriptor in names:
         joint = joint_map.joint_for(descriptor)
         if joint not in clip.joint_names:
+            where = f"{joint_map.source} [joints.{descriptor}]: " if joint_map.source else ""
             raise JointMapError(
-                f"joint {joint!r} (descriptor {descriptor}, map {joint_map.rig!r}) not in "
-                f"{clip.source}; {close_matches_hint(joint, clip.joint_names)}")
+                f"{where}joint {joint!r} (descriptor {descriptor}, map {joint_map.rig!r}) not "
+                f"in {clip.source}; {close_matches_hint(joint, clip.joint_names)}")
         indices.append(clip.joint_names.index(joint))
     return np.array(clip.positions[:, indices, :])

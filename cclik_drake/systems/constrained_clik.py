@@ -46,6 +46,12 @@ ALL_METHOD_NAMES: tuple[str, ...] = (*METHOD_NAMES, DRAKE_DIFFIK)
 
 _log = logging.getLogger(__name__)
 
+# Overshoot beyond a joint limit that counts as a last-resort clamp [rad or m]. Smaller
+# ones are still clamped but not counted: a weighted joint resting at its limit creeps
+# by ~1e-10 per step (its weight is capped, not infinite), which is rounding, not a
+# constraint violation (the same tolerance as RUN.npz's limit check).
+_CLAMP_COUNT_TOLERANCE = 1e-9
+
 
 @dataclass
 class ConstrainedClikConfig:
@@ -66,9 +72,14 @@ class ConstrainedClikConfig:
     # Per-descriptor feedback gain overrides [1/s], descriptor name -> gain; the default
     # gain is method.clik.gains.
     task_gains: dict[str, float] = field(default_factory=dict)
-    # Joint-velocity limit as a fraction of the model's velocity limits [-]; the CLIK
-    # velocity is scaled down uniformly (direction kept) when any joint exceeds it.
-    # 0 disables the limit.
+    # Joint-velocity limit as a fraction of the model's velocity limits [-]; 0 disables
+    # it. It acts after the method has shaped q̇ with W (eq 8): joints over their limit
+    # are saturated and the task is re-solved with the remaining joints and the same W
+    # (core.clik.saturate_joint_velocity), so joints the weighting slowed stay slow and
+    # the others keep tracking. Where saturation would let a pair inside the virtual
+    # surface's critical distance approach faster, and for gradient projection, the
+    # velocity is instead scaled down uniformly (direction kept), which preserves the
+    # collision guarantees. A final uniform scaling enforces the limit in every case.
     joint_velocity_limit_scale: float = 1.0
     # Close the loop on the measured joint state (input port measured_state) instead of
     # the internal integrated state.
@@ -184,8 +195,22 @@ class ConstrainedClik(LeafSystem):
     signed distances of the checked pairs (SceneGraph) at its joint state ``q``, computes
     ``q̇ = J*(ẋ_r + K e)`` with the configured method (``cclik_drake.core.clik_step``),
     limits the joint velocity, integrates ``q ← q + q̇/rate`` and, as a last resort,
-    clamps ``q`` to the joint limits (counted in ``clamp_count``). All outputs depend on
-    state only, so a servo loop closed around it creates no algebraic loop.
+    clamps ``q`` to the joint limits (counted in ``clamp_count`` when a joint overshoots
+    by more than 1e-9). All outputs depend on state only, so a servo loop closed around
+    it creates no algebraic loop.
+
+    Velocity limit and weighting: ``W`` (eqs 9-23) shapes ``q̇`` first; the limit
+    ``joint_velocity_limit_scale × v_limit`` acts afterwards and never changes ``W``: it
+    saturates the joints that would exceed it and re-solves the task on the others
+    with the same ``W``, or scales ``q̇`` down uniformly where that is needed to keep
+    the collision guarantees (see the field comment of
+    :attr:`ConstrainedClikConfig.joint_velocity_limit_scale`). Either way
+    ``|q̇_i| ≤ scale · v_limit,i`` holds for every joint at every step.
+
+    Every output is finite whatever the inputs: a descriptor whose reference position or
+    velocity is NaN/inf is held where it is (its error and feed-forward are zeroed for
+    that step, and its ``task_error`` reads 0) while the other descriptors and the
+    collision constraints keep acting; a warning is logged at most once per second.
 
     The controller's own plant and scene graph live in a separate robot diagram; their
     context is a cache entry of this system's context (refreshed from ``q``), so two
@@ -241,6 +266,7 @@ class ConstrainedClik(LeafSystem):
         nt = len(self._task_names)
         self._n, self._nt, self._np = n, nt, len(robot.collision_pairs)
         self._dt = 1.0 / self._config.rate
+        self._last_reference_warning = -np.inf  # [s] see _warn_non_finite_reference
         self._method = self._config.method
         gains = np.array([self._config.task_gains.get(name, self._method.clik.gains)
                           for name in self._task_names])
@@ -418,6 +444,18 @@ class ConstrainedClik(LeafSystem):
         qdot = context.get_discrete_state(self._qdot_index).get_value()
         output.SetFromVector(np.concatenate([q, qdot]))
 
+    def _warn_non_finite_reference(self, t: float, ok: np.ndarray) -> None:
+        # Logging only, not state: at most one warning per second of simulated time, so a
+        # stream of bad samples does not flood the log at the controller rate (a new
+        # simulation starting at an earlier time warns again).
+        last = self._last_reference_warning
+        if last <= t < last + 1.0:
+            return
+        self._last_reference_warning = t
+        held = [name for k, name in enumerate(self._task_names) if not ok[3 * k]]
+        _log.warning("non-finite reference for %s at t=%.4f s; holding those descriptors "
+                     "(warning at most once per second)", ", ".join(held), t)
+
     def _update(self, context: Context, state: State) -> None:
         started = time.perf_counter()
         q = context.get_discrete_state(self._q_index).get_value().copy()
@@ -435,31 +473,33 @@ class ConstrainedClik(LeafSystem):
 
         tasks = self._kin.task_kinematics(robot_context)
         error = x_ref - tasks.p_W.reshape(-1)
+        # Per descriptor (3 rows): a non-finite reference position holds the descriptor
+        # where it is (no error, no feed-forward); a non-finite velocity alone drops the
+        # feed-forward. The other descriptors and the constraints keep acting.
+        position_ok = np.repeat(np.isfinite(x_ref.reshape(-1, 3)).all(axis=1), 3)
+        velocity_ok = np.repeat(np.isfinite(x_dot_ref.reshape(-1, 3)).all(axis=1), 3)
+        if not (position_ok.all() and velocity_ok.all()):
+            self._warn_non_finite_reference(context.get_time(), position_ok & velocity_ok)
+            error = np.where(position_ok, error, 0.0)
+            x_dot_ref = np.where(position_ok & velocity_ok, x_dot_ref, 0.0)
         pairs = self._kin.pair_distances(robot_context,
                                          jacobian_distance=self._jacobian_distance)
-        if not (np.all(np.isfinite(x_ref)) and np.all(np.isfinite(x_dot_ref))):
-            _log.warning("non-finite reference at t=%.4f; holding the joints", context.get_time())
-            qdot = np.zeros(self._n)
-            w = np.ones(self._n)
-            new_history = history
-            fallback = False
-        else:
-            step_input = StepInput(
-                q=q, q_min=self._q_lower, q_max=self._q_upper, J=tasks.J,
-                x_dot_ref=x_dot_ref, error=error, gains=self._gains,
-                pair_keys=tuple(self._pair_keys[i] for i in pairs.active),
-                pair_distance=pairs.distance[pairs.active],
-                pair_gradient=pairs.gradient, pair_normal=pairs.nhat_BA_W,
-                pair_targets=[self._targets[i] for i in pairs.active],
-                num_checked_pairs=self._np, dt=self._dt)
-            result = clik_step(self._method, step_input, history)
-            qdot, w, new_history = result.qdot, result.w, result.history
-            fallback = bool(result.fallback_used)
+        step_input = StepInput(
+            q=q, q_min=self._q_lower, q_max=self._q_upper, J=tasks.J,
+            x_dot_ref=x_dot_ref, error=error, gains=self._gains,
+            pair_keys=tuple(self._pair_keys[i] for i in pairs.active),
+            pair_distance=pairs.distance[pairs.active],
+            pair_gradient=pairs.gradient, pair_normal=pairs.nhat_BA_W,
+            pair_targets=[self._targets[i] for i in pairs.active],
+            num_checked_pairs=self._np, dt=self._dt, qdot_max=self._qdot_max)
+        result = clik_step(self._method, step_input, history)
+        qdot, w, new_history = result.qdot, result.w, result.history
+        fallback = bool(result.fallback_used)
         if self._qdot_max is not None:
             qdot, _ = limit_joint_velocity(qdot, self._qdot_max)
         q_next = q + self._dt * qdot
         q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
-        if np.any(q_clamped != q_next):
+        if np.any(np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE):
             counters[1] += 1
             _log.debug("joint clamp at t=%.4f", context.get_time())
         counters[0] += 1

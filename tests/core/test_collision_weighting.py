@@ -61,8 +61,16 @@ def test_potential_values_floor_and_validation():
     assert isinstance(collision_potential(0.1), float)
     at_floor = collision_potential(1e-3)
     np.testing.assert_array_equal(collision_potential(np.array([0.0, -0.01, 1e-4])), at_floor)
-    assert collision_potential_derivative(-0.02) == collision_potential_derivative(1e-3)
+    # Below the floor the slope is the C1 extension from the floor: continuous there,
+    # finite, and steeper the deeper the penetration (see test_hard_references.py).
+    at = collision_potential_derivative(1e-3)
+    assert collision_potential_derivative(1e-3 - 1e-12) == pytest.approx(at, rel=1e-6)
+    assert collision_potential_derivative(-0.02) < collision_potential_derivative(0.0) < at
     assert np.isfinite(collision_potential_derivative(-1.0))
+    h = 1e-7
+    fd = (collision_potential_derivative(1e-3 + h) - collision_potential_derivative(1e-3 - h))
+    curvature_above = (collision_potential_derivative(1e-3 + 2 * h) - at) / (2 * h)
+    assert fd / (2 * h) == pytest.approx(curvature_above, rel=1e-3)  # C1 at the floor
     values = collision_potential(np.linspace(0.001, 0.3, 30))
     assert np.all(np.diff(values) < 0)  # decays with distance
     for bad in ({"rho": 0.0}, {"alpha": -1.0}, {"beta": 0.0}, {"d_floor": 0.0}):
