@@ -777,6 +777,26 @@ def _diffik_recipe(data: Mapping[str, Any]) -> str:
             "SceneGraphCollisionChecker on the same checked pairs")
 
 
+def _online_section(out: Path) -> list[str]:
+    """The online mode's latency (``online_latency.json`` in ``out``, if present)."""
+    path = out / "online_latency.json"
+    try:
+        online = json.loads(path.read_text())
+        e2e = online["end_to_end_latency_ms"]
+        step = online["step_time_ms"]
+        setup = online["setup"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return ["## Online mode (latency)", "",
+            f"From `{online.get('command', 'python -m cclik_drake.online.latency_bench')}` "
+            f"({online.get('date', '?')}; details in `online_latency.md`): "
+            f"`{setup.get('method', '?')}` at {setup.get('controller_rate_hz', '?')} Hz on "
+            f"loopback — end-to-end latency median {e2e['median']:.1f} ms, p99 "
+            f"{e2e['p99']:.1f} ms; controller step median {step['median']:.2f} ms of a "
+            f"{step.get('budget', 5.0)} ms budget; sustained real-time factor "
+            f"{online['realtime_factor']:.3f}.", ""]
+
+
 def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
                  ) -> tuple[Path | None, list[Path]]:
     """Write ``REPORT.md`` and its figures from a results dict (``results.json``).
@@ -939,6 +959,7 @@ def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
             lines += [f"Against the number of {what}s: " + "; ".join(
                 _growth_sentence(series, what)) + ".", ""]
 
+    lines += _online_section(out)
     if failed:
         lines += ["## Failed runs", ""]
         lines += [f"- `{r['key']}`: {r.get('error', '')}" for r in failed] + [""]

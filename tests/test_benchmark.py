@@ -160,3 +160,21 @@ def test_report_cost_growth_section(tmp_path):
     assert "linear growth, 5.0 µs each" in text
     assert "no clear growth" in text  # flat against the descriptors
     assert [f.name for f in figures] == ["cost_growth.png"]
+
+
+def test_online_latency_is_included_in_the_report_when_present(tmp_path):
+    import json as _json
+
+    from cclik_drake.benchmark import _online_section
+
+    assert _online_section(tmp_path) == []
+    (tmp_path / "online_latency.json").write_text(_json.dumps({
+        "command": "python -m cclik_drake.online.latency_bench --out X", "date": "d",
+        "end_to_end_latency_ms": {"median": 5.9, "p99": 13.6},
+        "step_time_ms": {"median": 1.79, "budget": 5.0},
+        "setup": {"method": "hybrid", "controller_rate_hz": 200.0},
+        "realtime_factor": 1.0}))
+    text = "\n".join(_online_section(tmp_path))
+    assert "median 5.9 ms" in text and "p99 13.6 ms" in text and "1.000" in text
+    (tmp_path / "online_latency.json").write_text("{not json")
+    assert _online_section(tmp_path) == []
