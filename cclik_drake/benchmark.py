@@ -57,6 +57,9 @@ BENCH_METHODS: tuple[str, ...] = ("clik", "gradient_projection", "weighting",
 """Methods of the benchmark, in table order."""
 
 BENCH_TASK_SETS: tuple[int, ...] = (8, 4)
+
+#: Hand-written analysis of the targets in the output folder, linked from REPORT.md.
+ANALYSIS_FILE = "ANALYSIS.md"
 """Task sets: over-constrained (8 descriptors) and under-constrained (4)."""
 
 COST_PAIR_OBSTACLES: tuple[int, ...] = (0, 2, 4, 8, 16)
@@ -112,6 +115,9 @@ class BenchOptions:
     progress: bool = True
     # The command line, recorded at the top of REPORT.md.
     command: str = ""
+    # Scenario settings "dotted.path=value" applied to every run (``--set``; see
+    # cclik_drake.scenario.apply_setting), e.g. for an ablation; empty: defaults.
+    settings: tuple[str, ...] = ()
 
     def validate(self) -> None:
         """Raise ConfigError for impossible options."""
@@ -129,6 +135,12 @@ class BenchOptions:
         if self.duration is not None and not (math.isfinite(self.duration)
                                               and self.duration > 0):
             raise ConfigError(f"--duration must be > 0 seconds, got {self.duration}")
+        from cclik_drake.scenario import Scenario, apply_setting
+
+        probe = Scenario()
+        for setting in self.settings:
+            apply_setting(probe, setting)
+        probe.clik.validate()
         if not Path(self.motions).is_dir():
             raise ConfigError(f"motions folder not found: {self.motions} (pass --motions DIR "
                               "or set CCLIK_MOTIONS_DIR)")
@@ -217,7 +229,7 @@ def _controller_counters(run) -> np.ndarray:
 
 def _scenario(job: Mapping[str, Any]):
     from cclik_drake.model import Obstacle
-    from cclik_drake.scenario import Scenario
+    from cclik_drake.scenario import Scenario, apply_setting
 
     scenario = Scenario()
     scenario.motion = job["clip_path"]
@@ -231,6 +243,8 @@ def _scenario(job: Mapping[str, Any]):
     if job.get("duration") is not None:
         scenario.duration = float(job["duration"])
     scenario.obstacles = [Obstacle(**o) for o in job.get("obstacles", [])]
+    for setting in job.get("settings", ()):
+        apply_setting(scenario, setting)
     return scenario
 
 
@@ -499,6 +513,10 @@ def run_benchmark(options: BenchOptions) -> BenchResult:
     done: dict[str, dict[str, Any]] = {}
     if previous is not None:
         cap = previous.get("options", {}).get("duration")
+        settings = list(previous.get("options", {}).get("settings", []))
+        if settings != list(options.settings):
+            raise ConfigError(f"{results_path} was written with --set {settings or '(none)'}; "
+                              "resume with the same settings or choose another --out")
         if cap != options.duration:
             raise ConfigError(f"{results_path} was written with --duration "
                               f"{'(none)' if cap is None else cap}; resume with the same "
@@ -516,7 +534,7 @@ def run_benchmark(options: BenchOptions) -> BenchResult:
         "options": {"motions": str(options.motions), "workers": options.workers,
                     "methods": list(options.methods), "tasks": list(options.tasks),
                     "clips": options.clips, "duration": options.duration,
-                    "cost_growth": options.cost_growth},
+                    "cost_growth": options.cost_growth, "settings": list(options.settings)},
         "clips": [clip.relative_to(options.motions).as_posix() for clip in clips],
         "defaults": _default_configs(),
         "runs": list(done.values()),
@@ -524,6 +542,8 @@ def run_benchmark(options: BenchOptions) -> BenchResult:
     jobs = _main_jobs(options, clips)
     if options.cost_growth:
         jobs += _cost_jobs(options, clips)
+    for job in jobs:
+        job["settings"] = list(options.settings)
     pending = [job for job in jobs if job["key"] not in done]
     skipped = len(jobs) - len(pending)
     if skipped:
@@ -745,7 +765,46 @@ def _targets(data: Mapping[str, Any]) -> list[str]:
         lines.append(f"3. **4 tasks: hybrid and weighting no worse than drake_diffik at equal "
                      f"penetration: {'MET' if met else 'NOT MET'}** — " + "; ".join(verdicts)
                      + ".")
+    lines += _speed_targets(runs, idx, clips)
     return lines
+
+
+#: Real-time factor the hybrid must reach when retargeting (issue target) [-].
+TARGET_REAL_TIME_FACTOR = 10.0
+
+
+def _speed_targets(runs: Sequence[dict[str, Any]],
+                   idx: Mapping[tuple[str, str, int], dict[str, Any]],
+                   clips: Sequence[str]) -> list[str]:
+    """Target 4: hybrid step median <= drake_diffik's per clip and task set, and RTF >= 10."""
+    ratios = []
+    for clip in clips:
+        for tasks in BENCH_TASK_SETS:
+            h, d = idx.get((clip, "hybrid", tasks)), idx.get((clip, "drake_diffik", tasks))
+            if h is None or d is None:
+                continue
+            th = h["metrics"]["step_time_median_s"]
+            td = d["metrics"]["step_time_median_s"]
+            if th and td:
+                ratios.append(th / td)
+    rtf = [r["metrics"]["real_time_factor"] for r in runs if r["method"] == "hybrid"
+           and r["metrics"]["real_time_factor"] is not None]
+    if not ratios or not rtf:
+        return []
+    ratio_met = max(ratios) <= 1.0
+    rtf_met = min(rtf) >= TARGET_REAL_TIME_FACTOR
+    steps = [r["metrics"]["step_time_median_s"] for r in runs if r["method"] == "hybrid"]
+    diffik = [r["metrics"]["step_time_median_s"] for r in runs if r["method"] == "drake_diffik"]
+    return [
+        f"4. **Speed: hybrid median step at most drake_diffik's in the same run (ratio ≤ 1.0): "
+        f"{'MET' if ratio_met else 'NOT MET'}** — ratio per clip and task set median "
+        f"{float(np.median(ratios)):.2f}, range {min(ratios):.2f}–{max(ratios):.2f} over "
+        f"{len(ratios)} pairs (hybrid {_ms(float(np.median(steps)))} ms, drake_diffik "
+        f"{_ms(float(np.median(diffik))) if diffik else 'n/a'} ms, median over runs). "
+        f"**Real-time factor ≥ {TARGET_REAL_TIME_FACTOR:g} for hybrid at 200 Hz: "
+        f"{'MET' if rtf_met else 'NOT MET'}** — median {float(np.median(rtf)):.1f}, lowest "
+        f"{min(rtf):.1f} over {len(rtf)} runs (simulated time / summed controller step "
+        "time, with the benchmark's worker processes sharing the CPUs)."]
 
 
 def _load_line(runs: Sequence[dict[str, Any]], cpus: int | None) -> str:
@@ -839,7 +898,10 @@ def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
               f"- {len(main_ok)} runs finished, {len(failed)} failed"
               + (" (interrupted: Ctrl-C)" if data.get("interrupted") else ""),
               _load_line(runs, machine.get("cpu_count")),
-              "- every method at its defaults; `drake_diffik` is Drake's "
+              ("- every method at its defaults" if not opts.get("settings") else
+               "- every method at its defaults except `--set` "
+               + ", ".join(f"`{x}`" for x in opts["settings"]))
+              + "; `drake_diffik` is Drake's "
               "`DifferentialInverseKinematicsSystem` (see "
               "`cclik_drake/systems/drake_diffik.py` for its recipe and tuning)"
               + _diffik_recipe(data),
@@ -850,6 +912,10 @@ def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
     target_lines = _targets(data)
     if target_lines:
         lines += ["## Targets", ""] + target_lines + [""]
+        if (out / ANALYSIS_FILE).is_file():
+            lines += [f"Why the missed targets are missed, what was tried and what would close "
+                      f"them: [{ANALYSIS_FILE}]({ANALYSIS_FILE}) (written by hand, not by this "
+                      "command).", ""]
 
     if main_ok:
         lines += ["## Penetration", "",

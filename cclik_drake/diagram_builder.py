@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -26,14 +28,21 @@ from pydrake.systems.primitives import (
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from cclik_drake.exceptions import ConfigError, ModelError
-from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
+from cclik_drake.model import Obstacle, RobotModel, add_robot_model, load_robot_model
 from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.scenario import Scenario, resolve_model_path
 from cclik_drake.systems.constrained_clik import ConstrainedClik
 from cclik_drake.systems.controllers import make_controller
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
 
-__all__ = ["ScenarioDiagram", "build_scenario_diagram", "settle_initial_pose"]
+__all__ = [
+    "ScenarioDiagram",
+    "actuator_selector",
+    "add_display_geometry",
+    "build_scenario_diagram",
+    "scale_controller_gains",
+    "settle_initial_pose",
+]
 
 
 class ScenarioDiagram(NamedTuple):
@@ -89,8 +98,15 @@ def settle_initial_pose(clik: ConstrainedClik, reference: ReferenceTrajectory,
     return context.get_discrete_state(0).get_value().copy()
 
 
-def _actuator_selector(plant: MultibodyPlant) -> np.ndarray:
-    """(2 nu, 2 n) map from ``[q; v]`` (generalized order) to the PD desired state."""
+def actuator_selector(plant: MultibodyPlant) -> np.ndarray:
+    """The (2 nu, 2 n) map from ``[q; v]`` (generalized order) to the PD desired state.
+
+    Used as a ``MatrixGain`` between a controller's desired-state output and the servo
+    plant's ``desired_state`` input port.
+
+    Args:
+        plant: The (finalized) servo plant; n = positions (= velocities), nu = actuators.
+    """
     B = plant.MakeActuationMatrix()  # (nv, nu); a permutation for 1-DOF actuated joints
     nu = B.shape[1]
     n = plant.num_positions()
@@ -100,11 +116,11 @@ def _actuator_selector(plant: MultibodyPlant) -> np.ndarray:
     return S
 
 
-def _scale_controller_gains(plant: MultibodyPlant, scale: float) -> None:
+def scale_controller_gains(plant: MultibodyPlant, scale: float) -> None:
     """Multiply the PD gains (p and d) of every actuator with a controller by ``scale``.
 
     Must run before ``plant.Finalize()``; the gains come from the model's
-    ``drake:controller_gains``.
+    ``drake:controller_gains``. A ``scale`` of 1 leaves the plant untouched.
 
     Raises:
         ConfigError: ``scale`` is not a positive finite number.
@@ -121,8 +137,24 @@ def _scale_controller_gains(plant: MultibodyPlant, scale: float) -> None:
                                                             d=scale * gains.d))
 
 
-def _add_display_geometry(builder: DiagramBuilder, model_path, obstacles) -> SceneGraph:
-    """A scene graph posed from the commanded q (no dynamics) for visualisation."""
+def add_display_geometry(
+    builder: DiagramBuilder,
+    model_path: str | os.PathLike[str],
+    obstacles: Sequence[Obstacle],
+) -> tuple[SceneGraph, MultibodyPositionToGeometryPose]:
+    """Add a scene graph posed from the commanded q (no dynamics) for visualisation.
+
+    Used when there is no servo plant whose scene graph could be shown instead.
+
+    Args:
+        builder: Receives the systems ``display_scene_graph`` and ``display_pose``.
+        model_path: The robot model file (as parsed by ``Parser.AddModels``).
+        obstacles: The scenario's obstacles. Currently not drawn (only the robot is).
+
+    Returns:
+        The scene graph and the pose converter; the caller connects the commanded
+        positions to ``to_pose.get_input_port()``.
+    """
     scene_graph = builder.AddSystem(SceneGraph())
     scene_graph.set_name("display_scene_graph")
     plant = MultibodyPlant(0.0)
@@ -202,13 +234,13 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
                                       time_step=scenario.servo.time_step,
                                       obstacles=scenario.obstacles, finalize=False)
         plant = servo_robot.plant
-        _scale_controller_gains(plant, scenario.servo.gain_scale)
+        scale_controller_gains(plant, scenario.servo.gain_scale)
         plant.Finalize()
         servo_robot.validate()
         plant.set_name("servo_plant")
         if servo_robot.joint_names != clik_robot.joint_names:
             raise ModelError("servo plant joint order differs from the controller's")
-        selector = builder.AddSystem(MatrixGain(_actuator_selector(plant)))
+        selector = builder.AddSystem(MatrixGain(actuator_selector(plant)))
         selector.set_name("desired_state_to_actuators")
         builder.Connect(clik.get_desired_state_output_port(), selector.get_input_port())
         builder.Connect(selector.get_output_port(),
@@ -237,7 +269,7 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     visualizer = None
     if meshcat is not None and scenario.visualization.meshcat:
         if illustration_scene_graph is None:
-            illustration_scene_graph, to_pose = _add_display_geometry(
+            illustration_scene_graph, to_pose = add_display_geometry(
                 builder, model_path, scenario.obstacles)
             builder.Connect(clik.get_commanded_position_output_port(),
                             to_pose.get_input_port())

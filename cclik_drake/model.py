@@ -64,6 +64,8 @@ __all__ = [
     "CollisionPair",
     "Obstacle",
     "RobotModel",
+    "add_joint_descriptor_frames",
+    "add_obstacles",
     "add_robot_model",
     "load_robot_model",
     "resolve_model_path",
@@ -427,7 +429,15 @@ def _first_line(exc: BaseException) -> str:
     return type(exc).__name__
 
 
-def _add_obstacles(plant: MultibodyPlant, obstacles: Sequence[Obstacle]) -> None:
+def add_obstacles(plant: MultibodyPlant, obstacles: Sequence[Obstacle]) -> None:
+    """Weld each obstacle's collision and visual geometry to the world of ``plant``.
+
+    Must run before ``plant.Finalize()`` (as :func:`add_robot_model` does), so that
+    robot-vs-obstacle pairs are checked too.
+
+    Raises:
+        ConfigError: Two obstacles share a name, or an obstacle is invalid.
+    """
     names = [o.name for o in obstacles]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
@@ -441,8 +451,13 @@ def _add_obstacles(plant: MultibodyPlant, obstacles: Sequence[Obstacle]) -> None
                                      _OBSTACLE_RGBA)
 
 
-def _add_joint_descriptor_frames(plant: MultibodyPlant, instance: ModelInstanceIndex) -> None:
-    """Give descriptors that are joints (not SDF frames) a plant frame of their name."""
+def add_joint_descriptor_frames(plant: MultibodyPlant, instance: ModelInstanceIndex) -> None:
+    """Give descriptors that are joints (not SDF frames) a plant frame of their name.
+
+    The added frame coincides with the joint's child-side frame; descriptors that
+    already are frames of ``instance`` (or are neither frame nor joint) are left alone.
+    Must run before ``plant.Finalize()``.
+    """
     for name in DESCRIPTOR_NAMES:
         if plant.HasFrameNamed(name, instance) or not plant.HasJointNamed(name, instance):
             continue
@@ -492,8 +507,8 @@ def add_robot_model(
     instance = instances[0]
     if not gravity:
         plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    _add_obstacles(plant, obstacles)
-    _add_joint_descriptor_frames(plant, instance)
+    add_obstacles(plant, obstacles)
+    add_joint_descriptor_frames(plant, instance)
     model = RobotModel(plant=plant, scene_graph=scene_graph, model_instance=instance,
                        model_path=path)
     _ = model.task_frames  # fail early on a missing descriptor, even before Finalize

@@ -2,7 +2,9 @@
 
 
 import dataclasses
+import difflib
 import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -197,3 +199,51 @@ def load_scenario(path: str | Path, name: str | None = None, *,
 def scenario_to_dict(scenario: Scenario) -> dict:
     """Plain-dict form of a scenario (for ``params`` in RUN.npz)."""
     return dataclasses.asdict(scenario)
+
+
+def apply_setting(scenario: Scenario, setting: str) -> None:
+    """Set one scenario field from ``"dotted.path=value"`` (the ``--set`` option).
+
+    The path names nested dataclass fields, e.g. ``clik.method.weighting.rho=0.01`` or
+    ``clik.method.hybrid_critical_distance=0.015``; the value is parsed as YAML and must
+    match the field's type (an integer is accepted for a float field). Checked again by
+    :meth:`Scenario.validate` when the scenario runs.
+
+    Raises:
+        ConfigError: On a malformed setting, an unknown field (with close matches) or a
+            value of the wrong type.
+    """
+    path, sep, text = setting.partition("=")
+    path = path.strip()
+    if not sep or not path:
+        raise ConfigError(f"--set expects FIELD=VALUE (e.g. clik.method.weighting.rho=0.01), "
+                          f"got {setting!r}")
+    try:
+        value = yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {path}: cannot parse value {text!r}") from None
+    obj = scenario
+    parts = path.split(".")
+    for depth, name in enumerate(parts):
+        fields = {f.name: f for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) \
+            else {}
+        where = ".".join(parts[:depth]) or "scenario"
+        if name not in fields:
+            close = difflib.get_close_matches(name, list(fields), n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else \
+                f"; fields of {where}: {', '.join(fields)}" if fields else ""
+            raise ConfigError(f"--set {path}: {where} has no field {name!r}{hint}")
+        if depth < len(parts) - 1:
+            obj = getattr(obj, name)
+            continue
+        kind = fields[name].type
+        origin = typing.get_origin(kind) or kind
+        if dataclasses.is_dataclass(origin):
+            raise ConfigError(f"--set {path}: is a group of settings; set one of its fields")
+        if origin is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(origin, type) and not isinstance(value, origin) or \
+                (origin is int and isinstance(value, bool)):
+            raise ConfigError(f"--set {path}: expected {getattr(origin, '__name__', origin)}, "
+                              f"got {value!r}")
+        setattr(obj, name, value)

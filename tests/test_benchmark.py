@@ -178,3 +178,51 @@ def test_online_latency_is_included_in_the_report_when_present(tmp_path):
     assert "median 5.9 ms" in text and "p99 13.6 ms" in text and "1.000" in text
     (tmp_path / "online_latency.json").write_text("{not json")
     assert _online_section(tmp_path) == []
+
+
+def test_speed_targets_compare_hybrid_with_drake_diffik_per_clip(tmp_path):
+    def run(clip, method, tasks, step, rtf):
+        r = _fake_run("main", method, tasks, step, clip=clip, tasks=tasks,
+                      key=f"{clip}|{method}|{tasks}")
+        m = r["metrics"]
+        m.update({key: 0.0 for key, value in m.items() if value is None})
+        m.update(real_time_factor=rtf, penetrating_frames=0, frames=10, rms_deviation_m=0.01,
+                 rms_deviation_by_task_m={}, min_distance_pair="p", peak_qdot_joint="j",
+                 joint_limit_violations=0, clamp_steps=0)
+        return r
+
+    fast = [run(c, m, t, step, rtf) for c in ("a.bvh", "b.bvh") for t in (8, 4)
+            for m, step, rtf in (("hybrid", 4e-4, 12.0), ("drake_diffik", 5e-4, 9.0))]
+    text = write_report({"runs": fast, "clips": ["a.bvh", "b.bvh"]}, tmp_path)[0].read_text()
+    assert "(ratio ≤ 1.0): MET** — ratio per clip and task set median 0.80" in text
+    assert "at 200 Hz: MET** — median 12.0, lowest 12.0 over 4 runs" in text
+    assert "ANALYSIS.md" not in text
+    # One slow pair misses the ratio; one slow run misses the real-time factor.
+    slow = fast + [run("c.bvh", "hybrid", 8, 1e-3, 5.0), run("c.bvh", "drake_diffik", 8, 5e-4, 9.0)]
+    (tmp_path / "ANALYSIS.md").write_text("why\n")
+    text = write_report({"runs": slow, "clips": ["a.bvh", "b.bvh", "c.bvh"]},
+                        tmp_path)[0].read_text()
+    assert "(ratio ≤ 1.0): NOT MET** — ratio per clip and task set median 0.80, range " \
+           "0.80–2.00 over 5 pairs" in text
+    assert "at 200 Hz: NOT MET** — median 12.0, lowest 5.0 over 5 runs" in text
+    assert "[ANALYSIS.md](ANALYSIS.md)" in text
+
+
+def test_set_overrides_every_run_and_is_recorded(motions, tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["bench", "--motions", str(motions), "--out", str(out), "--workers", "1",
+            "--methods", "hybrid", "--tasks", "4", "--duration", "0.2", "--no-cost-growth",
+            "--no-progress", "--set", "clik.method.hybrid_critical_distance=0.015"]
+    assert main(argv) == 0
+    data = _results(out)
+    assert data["options"]["settings"] == ["clik.method.hybrid_critical_distance=0.015"]
+    assert "--set clik.method.hybrid_critical_distance=0.015" in data["command"]
+    assert "defaults except `--set` `clik.method.hybrid_critical_distance=0.015`" in \
+        (out / "REPORT.md").read_text()
+    # Resuming with other settings would mix two configurations: refused.
+    assert main(argv[:-2] + ["--resume"]) == 2
+    assert "--set" in capsys.readouterr().err
+    # A bad setting is a one-line error before anything runs.
+    assert main(argv[:-1] + ["clik.method.weighting.rho=-1", "--out", str(tmp_path / "x")]) == 2
+    assert "rho" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -32,7 +32,8 @@ from cclik_drake.scenario import Scenario
 
 _CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 _WINDOW = (800, 600)
-_TIMEOUT_S = 120
+_TIMEOUT_S = 90
+_ATTEMPTS = 2
 
 
 def _chromium() -> str | None:
@@ -50,8 +51,19 @@ def _run_chromium(binary: str, page: Path, profile: Path, *action: str) -> tuple
         "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000",
         *action, page.resolve().as_uri(),
     ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=_TIMEOUT_S,
-                            check=False)
+    # Headless Chromium occasionally hangs with a virtual-time budget (seen once in ~20
+    # runs on a loaded 2-core machine, while the same page renders in seconds): one retry
+    # with a fresh profile, so a hang of the browser is not reported as a replay bug.
+    for attempt in range(_ATTEMPTS):
+        try:
+            result = subprocess.run(command, capture_output=True, text=True,
+                                    timeout=_TIMEOUT_S, check=False)
+            break
+        except subprocess.TimeoutExpired:
+            if attempt == _ATTEMPTS - 1:
+                raise
+            command[command.index(f"--user-data-dir={profile}")] = \
+                f"--user-data-dir={profile}-retry{attempt + 1}"
     assert result.returncode == 0, f"chromium failed ({result.returncode}): {result.stderr[-2000:]}"
     return result.stdout, result.stderr
 

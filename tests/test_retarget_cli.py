@@ -149,6 +149,10 @@ def test_missing_motion_file_and_bad_options(tmp_path, capsys):
     assert main(["retarget", "default", "--out", str(out), "--start", "3", "--end", "1"]) == 2
     assert "--end" in capsys.readouterr().err
     assert main(["retarget", "default", "--out", str(out), "--feedback"]) == 2
+    for flag, value in (("--duration", "nan"), ("--duration", "0"), ("--start", "nan"),
+                        ("--end", "inf"), ("--start", "-1")):
+        assert main(["retarget", "default", "--out", str(out), flag, value]) == 2
+        assert flag in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -99,3 +99,43 @@ def test_distance_gradient_normal_form_equals_eq13_and_finite_differences(kin):
             exact += not iterative
     assert checked >= 3
     assert exact >= 3
+
+
+def test_witness_jacobians_equal_drakes_point_jacobians(kin):
+    """J_a, J_b (from one spatial Jacobian per body) equal Drake's Jacobian of each point."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    plant = kin.robot.plant
+    inspector = kin.robot.scene_graph.model_inspector()
+    world = plant.world_frame()
+    rng = np.random.default_rng(11)
+    context = kin.robot_diagram.CreateDefaultContext()
+    compared = 0
+    for _ in range(3):
+        kin.set_positions(context, _random_q(kin, rng))
+        pairs = kin.pair_distances(context, jacobian_distance=np.inf)
+        plant_context = kin.plant_context(context)
+        for row, index in enumerate(pairs.active):
+            pair = kin.robot.collision_pairs[index]
+            for geometry_id, p_WC, J in ((pair.geometry_id_a, pairs.p_WCa[row], pairs.J_a[row]),
+                                         (pair.geometry_id_b, pairs.p_WCb[row], pairs.J_b[row])):
+                body = plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
+                X_WB = body.body_frame().CalcPoseInWorld(plant_context)
+                expected = plant.CalcJacobianTranslationalVelocity(
+                    plant_context, JacobianWrtVariable.kV, body.body_frame(),
+                    X_WB.inverse() @ p_WC, world, world)
+                np.testing.assert_allclose(J, expected, atol=1e-12, err_msg=pair.name)
+                compared += 1
+    assert compared == 6 * len(kin.robot.collision_pairs)
+
+
+def test_max_distance_culls_far_pairs_and_keeps_near_ones(kin):
+    context = kin.robot_diagram.CreateDefaultContext()
+    full = kin.pair_distances(context, jacobian_distance=0.1)
+    culled = kin.pair_distances(context, jacobian_distance=0.1, max_distance=0.1)
+    near = full.distance < 0.1
+    assert 0 < near.sum() < near.size
+    np.testing.assert_array_equal(culled.distance[near], full.distance[near])
+    assert np.all(np.isinf(culled.distance[~near]))
+    np.testing.assert_array_equal(culled.active, full.active)
+    np.testing.assert_allclose(culled.gradient, full.gradient, atol=1e-15)

@@ -333,3 +333,44 @@ def test_svg_records_the_dot_it_came_from(tmp_path):
     assert diagram_render.svg_is_current(svg, dot_text)
     assert not diagram_render.svg_is_current(svg, dot_text.replace("log_q", "log_qq"))
     assert svg.read_text().lstrip().startswith("<?xml")
+
+
+def test_apply_setting_sets_typed_nested_fields_and_rejects_bad_ones():
+    from cclik_drake.exceptions import ConfigError
+    from cclik_drake.scenario import Scenario, apply_setting
+
+    scenario = Scenario()
+    apply_setting(scenario, "clik.method.weighting.rho=1")  # an int for a float field
+    assert scenario.clik.method.weighting.rho == 1.0
+    assert isinstance(scenario.clik.method.weighting.rho, float)
+    apply_setting(scenario, "clik.method.weighting.use_joint_limits=false")
+    assert scenario.clik.method.weighting.use_joint_limits is False
+    apply_setting(scenario, "clik.task_names=[waist, neck]")
+    assert scenario.clik.task_names == ["waist", "neck"]
+    apply_setting(scenario, "clik.method.name=weighting")
+    assert scenario.clik.method.name == "weighting"
+    for bad, message in (("clik.method.weighting.rh=1", "did you mean rho"),
+                         ("clik.method=hybrid", "group of settings"),
+                         ("rho", "FIELD=VALUE"),
+                         ("clik.rate=fast", "expected float"),
+                         ("clik.num_tasks=4.5", "expected int"),
+                         ("clik.num_tasks=true", "expected int"),
+                         ("duration=[1", "cannot parse")):
+        with pytest.raises(ConfigError, match=message):
+            apply_setting(scenario, bad)
+
+
+def test_retarget_set_option_reaches_the_controller(tmp_path, capsys):
+    from cclik_drake.run_record import RunRecord
+
+    out = tmp_path / "run.npz"
+    assert main(["retarget", "default", "--out", str(out), "--duration", "0.1",
+                 "--no-progress", "--set", "clik.method.weighting.rho=0.01",
+                 "--set", "clik.method.hybrid_critical_distance=0.015"]) == 0
+    params = RunRecord.load(out).params["clik"]["method"]
+    assert params["weighting"]["rho"] == 0.01
+    assert params["hybrid_critical_distance"] == 0.015
+    assert main(["retarget", "default", "--out", str(tmp_path / "bad.npz"),
+                 "--set", "clik.method.weighting.rho=-1"]) == 2
+    assert "rho" in capsys.readouterr().err
+    assert not (tmp_path / "bad.npz").exists()

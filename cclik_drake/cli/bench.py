@@ -59,6 +59,10 @@ def add_parser(subparsers) -> None:
                                            "(default)")
     parser.add_argument("--no-cost-growth", dest="cost_growth", action="store_false",
                         help="skip the cost-growth study")
+    parser.add_argument("--set", dest="settings", action="append", default=[],
+                        metavar="FIELD=VALUE",
+                        help="override a scenario field in every run, e.g. "
+                             "clik.method.weighting.rho=0.01 (repeatable; for ablations)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -80,6 +84,8 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--resume")
     if not args.cost_growth:
         parts.append("--no-cost-growth")
+    for setting in args.settings:
+        parts += ["--set", setting]
     return shlex.join(parts)
 
 
@@ -93,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
         out=Path(args.out), workers=args.workers, methods=tuple(args.methods),
         tasks=tuple(args.tasks), clips=args.clips, duration=args.duration,
         resume=args.resume, cost_growth=args.cost_growth,
-        progress=not args.no_progress and sys.stderr.isatty(), command=_command(args))
+        progress=not args.no_progress and sys.stderr.isatty(), command=_command(args),
+        settings=tuple(args.settings))
     result = run_benchmark(options)
     ok = len(result.runs) - len(result.failed)
     main_runs = sum(1 for r in result.runs if r.get("kind") == "main")

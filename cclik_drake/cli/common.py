@@ -1,25 +1,70 @@
-"""Options shared by the ``retarget`` and ``demo`` subcommands."""
+"""Options shared by the subcommands: the run options of ``retarget`` and ``demo``, and
+the controller options (``--method``, ``--tasks``, ``--rate``) that ``stream`` uses too."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.scenario import Scenario, load_scenario
+from cclik_drake.scenario import Scenario, apply_setting, load_scenario
 from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
+from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK
+
+if TYPE_CHECKING:
+    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+
+__all__ = [
+    "add_controller_options",
+    "add_run_options",
+    "apply_controller_options",
+    "scenario_from_args",
+]
 
 
-def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
-    """Register the options that select model, method, task set, rate, slice and servo."""
-    parser.add_argument("--method", choices=ALL_METHOD_NAMES, default=None,
-                        help=f"CLIK method (default {default_method}); drake_diffik is "
-                             "Drake's DifferentialInverseKinematicsSystem, for comparison")
+def add_controller_options(parser: argparse.ArgumentParser, *,
+                           default_method: str = "hybrid",
+                           methods: Sequence[str] = ALL_METHOD_NAMES) -> None:
+    """Register ``--method``, ``--tasks`` and ``--rate`` (all default None: not given).
+
+    Args:
+        parser: The subcommand's parser.
+        default_method: The method named as the default in ``--method``'s help.
+        methods: The accepted ``--method`` choices; the help explains drake_diffik
+            only when it is one of them.
+    """
+    method_help = f"CLIK method (default {default_method})"
+    if DRAKE_DIFFIK in methods:
+        method_help += ("; drake_diffik is Drake's DifferentialInverseKinematicsSystem, "
+                        "for comparison")
+    parser.add_argument("--method", choices=tuple(methods), default=None, help=method_help)
     parser.add_argument("--tasks", type=int, choices=(4, 8), default=None,
                         help="task descriptors: 8 (over-constrained) or 4 (default 8)")
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",
                         help="controller rate [Hz] (default 200)")
+
+
+def apply_controller_options(args: argparse.Namespace, clik: ConstrainedClikConfig) -> None:
+    """Override ``clik`` with the options of :func:`add_controller_options` that were given.
+
+    ``--tasks`` also clears ``clik.task_names`` so that the number selects the task set.
+    """
+    if args.method is not None:
+        clik.method.name = args.method
+    if args.tasks is not None:
+        clik.num_tasks = args.tasks
+        clik.task_names = []
+    if args.rate is not None:
+        clik.rate = args.rate
+
+
+def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
+    """Register the options that select model, method, task set, rate, slice and servo."""
+    add_controller_options(parser, default_method=default_method)
     parser.add_argument("--start", type=float, default=None, metavar="SECONDS",
                         help="clip start time [s]")
     parser.add_argument("--end", type=float, default=None, metavar="SECONDS",
@@ -40,6 +85,10 @@ def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "h
                         help="start from a YAML scenario file (options above override it)")
     parser.add_argument("--scenario-name", default=None, metavar="NAME",
                         help="scenario key inside --scenario (default: the whole file)")
+    parser.add_argument("--set", dest="settings", action="append", default=[],
+                        metavar="FIELD=VALUE",
+                        help="override any scenario field, e.g. "
+                             "clik.method.weighting.rho=0.01 (repeatable; applied last)")
     parser.set_defaults(default_method=default_method)
 
 
@@ -53,19 +102,13 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
     if motion is not None:
         scenario.motion = str(motion)
     clik = scenario.clik
-    if args.method is not None:
-        clik.method.name = args.method
-    if args.tasks is not None:
-        clik.num_tasks = args.tasks
-        clik.task_names = []
-    if args.rate is not None:
-        clik.rate = args.rate
+    apply_controller_options(args, clik)
     ref = scenario.reference
     for name in ("start", "end"):
         value = getattr(args, name)
         if value is not None:
-            if value < 0:
-                raise ConfigError(f"--{name} must be >= 0 seconds, got {value}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"--{name} must be a finite number >= 0 seconds, got {value}")
             setattr(ref, name, value)
     if ref.start >= 0 and ref.end >= 0 and ref.end <= ref.start:
         raise ConfigError(f"--end ({ref.end}) must be after --start ({ref.start})")
@@ -82,8 +125,10 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
             raise ConfigError("--feedback needs --servo (a measured state to close the loop on)")
         clik.feedback_from_measured = True
     if args.duration is not None:
-        if args.duration <= 0:
+        if not args.duration > 0:  # also rejects NaN
             raise ConfigError(f"--duration must be > 0 seconds, got {args.duration}")
         scenario.duration = args.duration
+    for setting in getattr(args, "settings", ()):
+        apply_setting(scenario, setting)
     scenario.validate()
     return dataclasses.replace(scenario)

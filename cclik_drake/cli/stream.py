@@ -10,6 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
+from cclik_drake.cli.common import add_controller_options, apply_controller_options
 from cclik_drake.core.methods import METHOD_NAMES
 from cclik_drake.exceptions import ConfigError, InputFileError
 
@@ -33,12 +34,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                              "port 0 picks a free port, printed at start)")
     parser.add_argument("--send", default=None, metavar="HOST:PORT",
                         help="where to send joint-command datagrams (default: not sent)")
-    parser.add_argument("--method", choices=METHOD_NAMES, default=None,
-                        help="CLIK method (default hybrid)")
-    parser.add_argument("--tasks", type=int, choices=(4, 8), default=None,
-                        help="task descriptors: 8 (over-constrained) or 4 (default 8)")
-    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
-                        help="controller rate [Hz] (default 200)")
+    # The live diagram runs ConstrainedClik itself: the core methods only, no drake_diffik.
+    add_controller_options(parser, methods=METHOD_NAMES)
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="stop after this long [s] (default: run until Ctrl-C)")
     parser.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
@@ -78,18 +75,11 @@ def _config_from_args(args: argparse.Namespace):
                                  type(exc).__name__) from None
     else:
         config = StreamConfig()
-    clik = config.scenario.clik
     if args.listen is not None:
         config.listen = args.listen
     if args.send is not None:
         config.send = args.send
-    if args.method is not None:
-        clik.method.name = args.method
-    if args.tasks is not None:
-        clik.num_tasks = args.tasks
-        clik.task_names = []
-    if args.rate is not None:
-        clik.rate = args.rate
+    apply_controller_options(args, config.scenario.clik)
     if args.timeout is not None:
         config.reference.silence_timeout = args.timeout
     if args.rest_to_neutral:

@@ -135,10 +135,10 @@ def expand_gains(
     gains = np.atleast_1d(np.asarray(per_descriptor, dtype=float))
     if gains.ndim != 1:
         raise ConfigError(f"expected per-descriptor gains of shape (k,), got {gains.shape}")
-    if not np.all(np.isfinite(gains)) or np.any(gains < 0.0):
+    if not np.isfinite(gains).all() or (gains < 0.0).any():
         raise ConfigError("expected per-descriptor gains finite and >= 0 [1/s]")
     rows = np.broadcast_to(np.asarray(rows_per_descriptor), gains.shape)
-    if not np.all(np.isin(rows, (3, 6))):
+    if not np.isin(rows, (3, 6)).all():
         raise ConfigError(f"expected rows_per_descriptor of 3 or 6, got {rows_per_descriptor!r}")
     return np.repeat(gains, rows.astype(int))
 
@@ -232,13 +232,13 @@ def limit_joint_velocity(qdot: ArrayLike, qdot_max: ArrayLike) -> tuple[NDArray[
         raise ConfigError(
             f"expected qdot and qdot_max of equal shape (n,), got {qdot.shape} and {qdot_max.shape}"
         )
-    if np.any(np.isnan(qdot_max)) or np.any(qdot_max <= 0.0):
+    if np.isnan(qdot_max).any() or (qdot_max <= 0.0).any():
         raise ConfigError("expected qdot_max > 0 for every joint (inf for unlimited) [rad/s]")
-    if not np.all(np.isfinite(qdot)):
+    if not np.isfinite(qdot).all():
         return np.zeros_like(qdot), 0.0
     speed = np.abs(qdot)
     over = speed > qdot_max
-    if not np.any(over):
+    if not over.any():
         return qdot.copy(), 1.0
     scale = float(np.min(qdot_max[over] / speed[over]))
     return qdot * scale, scale
@@ -291,16 +291,16 @@ def saturate_joint_velocity(
     n = out.shape[0]
     w_all = np.ones(n) if w is None else np.asarray(w, dtype=float)
     saturated = np.zeros(n, dtype=bool)
-    if not np.all(np.isfinite(out)):
+    if not np.isfinite(out).all():
         return np.zeros(n), saturated
     for _ in range(n):
         over = ~saturated & (np.abs(out) > qdot_max)
-        if not np.any(over):
+        if not over.any():
             break
         saturated |= over
         out[over] = np.sign(out[over]) * qdot_max[over]
         free = ~saturated
-        if not np.any(free):
+        if not free.any():
             break
         residual = v - J[:, saturated] @ out[saturated]
         out[free] = solve_weighted_damped(J[:, free], w_all[free], damping, residual)

@@ -307,6 +307,6 @@ def composite_weights(
         raise ConfigError(f"expected max_weight >= 1, got {max_weight!r}")
     if N_c == 0:
         return np.minimum(w_jl, max_weight)
-    w_col = (np.sum(W_pairs, axis=0) + (N_c - k)) / N_c  # (n,)
+    w_col = (W_pairs.sum(axis=0) + (N_c - k)) / N_c  # (n,)
     a = 1.0 / (N_c + 1)
     return np.minimum(a * w_jl + (1.0 - a) * w_col, max_weight)

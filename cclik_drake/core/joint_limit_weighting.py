@@ -36,7 +36,7 @@ def _check_limits(
             f"expected q, q_min and q_max of equal shape (n,), got {q.shape}, {q_min.shape}, "
             f"{q_max.shape}"
         )
-    if np.any(np.isnan(q_min)) or np.any(np.isnan(q_max)) or np.any(q_min >= q_max):
+    if not (q_min < q_max).all():  # also rejects NaN limits
         raise ConfigError("expected joint limits q_min < q_max (use -inf / inf for no limit)")
     return q, q_min, q_max
 
@@ -64,7 +64,7 @@ def joint_limit_potential(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> f
     finite = np.isfinite(q_min) & np.isfinite(q_max)
     qf, lo, hi = q[finite], q_min[finite], q_max[finite]
     den = (hi - qf) * (qf - lo)  # (n_finite,)
-    if np.any(den <= 0.0):
+    if (den <= 0.0).any():
         return float("inf")
     return float(np.sum(0.25 * (hi - lo) ** 2 / den))
 
@@ -120,7 +120,7 @@ def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> ND
     q, q_min, q_max = _check_limits(q, q_min, q_max)
     grad = np.zeros_like(q)  # (n,)
     finite = np.isfinite(q_min) & np.isfinite(q_max)
-    if not np.any(finite):
+    if not finite.any():
         return grad
     qf, lo, hi = q[finite], q_min[finite], q_max[finite]
     eps = LIMIT_MARGIN * (hi - lo)  # (n_finite,)

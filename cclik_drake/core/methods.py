@@ -21,7 +21,7 @@ from cclik_drake.core.collision_weighting import (
     DEFAULT_DISTANCE_FLOOR,
     MAX_WEIGHT,
     collision_gradient,
-    collision_weights,
+    collision_potential_derivative,
     composite_weights,
 )
 from cclik_drake.core.gradient_projection import gradient_projection_velocity
@@ -422,7 +422,11 @@ def _weights(
     cfg: WeightingConfig, x: _Checked, num_checked_pairs: int, history: StepHistory,
     damping: float = 0.0,
 ) -> tuple[NDArray[np.float64], StepHistory]:
-    """Composite W of eqs 10, 16, 21-23 and the history for the next step."""
+    """Composite W of eqs 10, 16, 21-23 and the history for the next step.
+
+    Vectorised over the k pairs: row j of the (k, n) arrays is pair ``x.keys[j]``
+    (eq 20's chain rule row by row, then eq 16's rule against that pair's own history).
+    """
     n = x.q.shape[0]
     predicted = cfg.delta_rule == "predicted_motion"
     if predicted:
@@ -436,16 +440,25 @@ def _weights(
     else:
         w_jl = np.ones(n)
         prev_H = None
-    rows = []  # W_COL_j diagonals of the pairs within the influence distance
-    prev_P = {}
-    for key, d_j, g_j in zip(x.keys, x.d, x.G, strict=True):
-        grad_P = collision_gradient(d_j, g_j, cfg.rho, cfg.alpha, cfg.beta, cfg.distance_floor)
-        prev_P[key] = np.abs(grad_P)
-        if d_j <= cfg.influence_distance:
-            rows.append(_predicted_weights(grad_P, qdot0) if predicted
-                        else collision_weights(grad_P, history.prev_abs_grad_P.get(key)))
-    W_pairs = np.array(rows).reshape(len(rows), n)  # (k_near, n)
+    k = len(x.keys)
+    dP_dd = collision_potential_derivative(x.d, cfg.rho, cfg.alpha, cfg.beta,
+                                           cfg.distance_floor)  # (k,) eq 18
+    grad_P = np.reshape(dP_dd, (k, 1)) * x.G  # (k, n) eq 20 per pair
+    abs_P = np.abs(grad_P)
+    if predicted:
+        W_pairs = np.where(grad_P * qdot0 > 0.0, 1.0 + abs_P, 1.0)
+    else:
+        # eq 16; a pair without history has prev = 0, i.e. counts as approaching.
+        prev = np.zeros((k, n))
+        previous = history.prev_abs_grad_P
+        for j, key in enumerate(x.keys):
+            p = previous.get(key)
+            if p is not None:
+                prev[j] = p
+        W_pairs = np.where(abs_P - prev >= 0.0, 1.0 + abs_P, 1.0)
+    W_pairs = W_pairs[x.d <= cfg.influence_distance]  # (k_near, n) W_COL_j diagonals
     w = composite_weights(w_jl, W_pairs, num_checked_pairs, max_weight=cfg.max_weight)
+    prev_P = dict(zip(x.keys, abs_P, strict=True))
     return w, StepHistory(prev_abs_grad_H=prev_H, prev_abs_grad_P=prev_P)
 
 
@@ -467,7 +480,8 @@ def _zero_result(x: StepInput, history: StepHistory | None, damping: float) -> S
 
 
 def clik_step(
-    config: MethodConfig, inp: StepInput, history: StepHistory | None = None
+    config: MethodConfig, inp: StepInput, history: StepHistory | None = None, *,
+    config_validated: bool = False,
 ) -> StepResult:
     """One stateless step of the configured method (eqs 7-8, 10, 16, 21-24).
 
@@ -498,6 +512,9 @@ def clik_step(
         config: Method and parameters; validated here.
         inp: The step's inputs (shapes validated here).
         history: The previous step's ``result.history``, or None on the first step.
+        config_validated: True skips ``config.validate()`` when the caller has validated
+            this (unchanged) config already, e.g. a controller at construction; it runs
+            at the control rate, where re-validating every field each step is waste.
 
     Returns:
         A :class:`StepResult`.
@@ -505,12 +522,14 @@ def clik_step(
     Raises:
         ConfigError: On an invalid config or inconsistent input shapes.
     """
-    config.validate()
+    if not config_validated:
+        config.validate()
     x = _check_input(inp)
     history = _EMPTY_HISTORY if history is None else history
     lam0 = float(config.clik.damping)
-    values = (x.q, x.J, x.x_dot_ref, x.error, x.gains, x.d, x.G, x.normals)
-    if not all(np.all(np.isfinite(v)) for v in values):
+    values = (x.q, x.J.ravel(), x.x_dot_ref, x.error, x.gains, x.d, x.G.ravel(),
+              x.normals.ravel())
+    if not np.isfinite(np.concatenate(values)).all():
         _logger.warning("clik_step: non-finite input; commanding zero joint velocity")
         return _zero_result(inp, history, lam0)
     try:
@@ -523,7 +542,7 @@ def clik_step(
         )
         return _zero_result(inp, history, lam0)
     finite = (result.qdot, result.w, result.x_dot_ref_used, result.gain_scale)
-    if not all(np.all(np.isfinite(v)) for v in finite) or not math.isfinite(result.damping):
+    if not np.isfinite(np.concatenate(finite)).all() or not math.isfinite(result.damping):
         _logger.warning(
             "clik_step: non-finite %s result; commanding zero joint velocity", config.name
         )
@@ -548,7 +567,7 @@ def _apply_velocity_limit(
     if inp.qdot_max is None:
         return result
     qdot_max = np.asarray(inp.qdot_max, dtype=float)
-    if np.all(np.abs(result.qdot) <= qdot_max):
+    if (np.abs(result.qdot) <= qdot_max).all():
         return result
     uniform, _ = limit_joint_velocity(result.qdot, qdot_max)
     if config.name == "gradient_projection" or result.fallback_used:
@@ -560,7 +579,7 @@ def _apply_velocity_limit(
         d_c = (config.virtual_surface.critical_distance if config.name == "virtual_surface"
                else config.hybrid_critical_distance)
         G = x.G[x.d < d_c]  # (k_active, n)
-        if G.size and np.any(G @ saturated < np.minimum(0.0, G @ uniform) - 1e-12):
+        if G.size and (G @ saturated < np.minimum(0.0, G @ uniform) - 1e-12).any():
             return result._replace(qdot=uniform)
     return result._replace(qdot=saturated)
 
@@ -577,7 +596,7 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
                                   damping=c.damping)
     else:
         w = np.ones(n)
-    lam = damping_schedule(
+    lam = c.damping if c.max_damping == 0.0 else damping_schedule(
         x.J,
         w,
         damping=c.damping,
@@ -606,6 +625,12 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
     # "virtual_surface" and "hybrid": eq 24 with the (weighted) J*.
     vs = config.virtual_surface
     d_c = vs.critical_distance if name == "virtual_surface" else config.hybrid_critical_distance
+    if not (x.d < d_c).any():
+        # No pair inside d_c: eq 24 reduces to eq 7 (virtual_surface_velocity would return
+        # J* (x_dot_r + K e)); one solve instead of forming J*.
+        v = stack_task_command(x.x_dot_ref, x.error, x.gains)  # (m,)
+        qdot = solve_weighted_damped(x.J, w, lam, v)
+        return StepResult(qdot=qdot, w=w, history=new_history, damping=lam, **no_vs)
     kappa = vs.restoring_rate if inp.dt <= 0 else min(vs.restoring_rate, 1.0 / float(inp.dt))
     J_star = weighted_damped_pinv(x.J, w, lam)  # (n, m)
     res = virtual_surface_velocity(
@@ -628,6 +653,6 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
         x_dot_ref_used=res.x_dot_ref_modified,
         gain_scale=res.gain_scale,
         vs_active=res.active,
-        fallback_used=bool(np.any(res.used_fallback)),
+        fallback_used=bool(res.used_fallback.any()),
         damping=lam,
     )

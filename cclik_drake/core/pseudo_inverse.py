@@ -24,8 +24,8 @@ an SVD is used instead, which gives the weighted Moore-Penrose pseudo-inverse
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.lapack import dposv as _dposv
 
 from cclik_drake.exceptions import ConfigError
 
@@ -35,7 +35,7 @@ __all__ = [
     "weighted_damped_pinv",
 ]
 
-# Below this ratio of lambda^2 to the largest diagonal entry of the normal matrix the
+# Below this ratio of lambda^2 to the squared Frobenius norm of the scaled Jacobian the
 # damping is numerically invisible; an SVD handles that (near-)undamped case.
 _NEGLIGIBLE_DAMPING = 1e-13
 
@@ -53,7 +53,7 @@ def _check_inputs(
     w = np.asarray(w, dtype=float)
     if w.shape != (n,):
         raise ConfigError(f"expected joint weights w of shape ({n},), got shape {w.shape}")
-    if not np.all(np.isfinite(w)) or np.any(w <= 0.0):
+    if not np.isfinite(w).all() or (w <= 0.0).any():
         raise ConfigError("expected joint weights w finite and > 0 (diagonal of W)")
     lam = float(damping)
     if not np.isfinite(lam) or lam < 0.0:
@@ -62,13 +62,14 @@ def _check_inputs(
 
 
 def _spd_solve(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """Solves ``A X = B`` for SPD ``A`` by Cholesky; None when ``A`` is not SPD."""
-    try:
-        factor = scipy.linalg.cho_factor(A, lower=True, check_finite=False)
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
-        return None
-    X = scipy.linalg.cho_solve(factor, B, check_finite=False)
-    if not np.all(np.isfinite(X)):
+    """Solves ``A X = B`` for SPD ``A`` by Cholesky; None when ``A`` is not SPD.
+
+    LAPACK's ``dposv`` (Cholesky factorisation and solve in one call; the matrices here
+    are at most 24 x 24, where the Python-level wrappers would cost more than the
+    arithmetic).
+    """
+    _, X, info = _dposv(A, B, lower=1)
+    if info != 0 or not np.isfinite(X).all():
         return None
     return X
 
@@ -93,12 +94,14 @@ def _svd_damped_factors(
 
 
 def _use_svd(lam: float, Jh: NDArray[np.float64]) -> bool:
-    """True when the damping is zero or numerically negligible for ``Jh``."""
+    """True when the damping is zero or numerically negligible for ``Jh``.
+
+    Negligible means :math:`\\lambda^2 \\le 10^{-13} \\|\\hat J\\|_F^2` (the squared
+    Frobenius norm bounds every diagonal entry of both normal matrices).
+    """
     if lam == 0.0:
         return True
-    scale = float(np.max(np.sum(Jh * Jh, axis=1), initial=0.0))
-    scale = max(scale, float(np.max(np.sum(Jh * Jh, axis=0), initial=0.0)))
-    return lam * lam <= _NEGLIGIBLE_DAMPING * scale
+    return lam * lam <= _NEGLIGIBLE_DAMPING * float(np.vdot(Jh, Jh))
 
 
 def weighted_damped_pinv(J: ArrayLike, w: ArrayLike | None, damping: float) -> NDArray[np.float64]:

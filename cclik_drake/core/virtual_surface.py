@@ -232,7 +232,7 @@ def modified_reference_position(
 def _least_distance(G: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """Minimal-norm x with ``G x >= h`` (LDP, Lawson & Hanson ch. 23); None if infeasible."""
     p, n = G.shape
-    if p == 0 or np.all(h <= 0.0):
+    if p == 0 or (h <= 0.0).all():
         return np.zeros(n)
     E = np.vstack([G.T, h[None, :]])  # (n+1, p)
     f = np.zeros(n + 1)
@@ -242,17 +242,17 @@ def _least_distance(G: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[n
     except (RuntimeError, ValueError, np.linalg.LinAlgError):
         return None
     r = E @ u - f  # (n+1,)
-    if not np.all(np.isfinite(r)) or r[n] > -1e-12:
+    if not np.isfinite(r).all() or r[n] > -1e-12:
         return None
     x = -r[:n] / r[n]
     # Polish on the active set: x = G_P^T (G_P G_P^T)^+ h_P meets those rows exactly.
     P = u > 0.0
-    if np.any(P):
+    if P.any():
         x_polished = np.linalg.lstsq(G[P], h[P], rcond=None)[0]
-        if np.all(G @ x_polished >= h - 1e-12 * (1.0 + np.abs(h))):
+        if (G @ x_polished >= h - 1e-12 * (1.0 + np.abs(h))).all():
             x = x_polished
     tol = 1e-9 * (1.0 + np.abs(h))
-    if not np.all(G @ x >= h - tol):
+    if not (G @ x >= h - tol).all():
         return None
     return x
 
@@ -276,7 +276,7 @@ def _joint_correction(
     w_inv_sqrt = 1.0 / np.sqrt(w)  # (n,)
     G = G * w_inv_sqrt  # (ka, n) = G W^-1/2: the W metric becomes the Euclidean one
     usable = np.sum(G * G, axis=1) > 1e-24  # a zero gradient cannot be corrected
-    if np.any(needs & ~usable):
+    if (needs & ~usable).any():
         count = int(np.sum(needs & ~usable))
         _logger.warning("virtual surface: %d pairs have a zero distance gradient", count)
     G_u, s_u, r_u = G[usable], s[usable], remaining[usable]
@@ -434,11 +434,11 @@ def virtual_surface_velocity(
     k = d.shape[0]
     r = rows_per_descriptor
     w = np.ones(n) if joint_weights is None else np.asarray(joint_weights, dtype=float)
-    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w <= 0.0):
+    if w.shape != (n,) or not np.isfinite(w).all() or (w <= 0.0).any():
         raise ConfigError(f"expected joint_weights of shape ({n},), finite and > 0")
     s = smoothstep_blend(d, d_c) if k else np.zeros(0)  # (k,)
     active = s > 0.0  # (k,)
-    if not np.any(active):
+    if not active.any():
         return VirtualSurfaceResult(
             x_dot_ref_modified=x_dot_ref.copy(),
             gain_scale=np.ones(m),
@@ -478,7 +478,7 @@ def virtual_surface_velocity(
     A = G_act @ (J_star @ U)  # (ka, ka) A_ij = g_i^T J* u_j
     servable = np.diag(A) > min_redirect_effect  # (ka,)
     c_act = np.zeros(idx.size)
-    if np.any(servable & (b > 0.0)):
+    if (servable & (b > 0.0)).any():
         s_s, b_s = s_act[servable], b[servable]
         ks = b_s.size
         # y = c / sqrt(s): min sum c_j^2 / s_j becomes the least-distance min ||y||.
@@ -497,7 +497,7 @@ def virtual_surface_velocity(
     cross = A @ c_act - own  # (ka,)
     remaining = target - (v_n + own + s_act * cross)  # (ka,)
     fallback_act = remaining > _DEFICIT_TOLERANCE * (1.0 + np.abs(target))
-    if np.any(fallback_act):
+    if fallback_act.any():
         qdot = qdot + _joint_correction(G_act, s_act, remaining, fallback_act, w)
 
     correction = np.zeros(k)

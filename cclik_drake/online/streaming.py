@@ -26,12 +26,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
-# The servo and display wiring of the offline diagram, reused as is (private helpers of
-# diagram_builder; keep their signatures in sync).
+# The servo and display wiring of the offline diagram, reused as is.
 from cclik_drake.diagram_builder import (
-    _actuator_selector,
-    _add_display_geometry,
-    _scale_controller_gains,
+    actuator_selector,
+    add_display_geometry,
+    scale_controller_gains,
 )
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
@@ -157,13 +156,13 @@ def _add_servo(builder: DiagramBuilder, scenario: Scenario, model_path,
                                   time_step=scenario.servo.time_step,
                                   obstacles=scenario.obstacles, finalize=False)
     plant = servo_robot.plant
-    _scale_controller_gains(plant, scenario.servo.gain_scale)
+    scale_controller_gains(plant, scenario.servo.gain_scale)
     plant.Finalize()
     servo_robot.validate()
     plant.set_name("servo_plant")
     if servo_robot.joint_names != clik_robot.joint_names:
         raise ModelError("servo plant joint order differs from the controller's")
-    selector = builder.AddSystem(MatrixGain(_actuator_selector(plant)))
+    selector = builder.AddSystem(MatrixGain(actuator_selector(plant)))
     selector.set_name("desired_state_to_actuators")
     builder.Connect(clik.get_desired_state_output_port(), selector.get_input_port())
     builder.Connect(selector.get_output_port(),
@@ -234,8 +233,8 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
     visualizer = None
     if meshcat is not None:
         if illustration is None:
-            illustration, to_pose = _add_display_geometry(builder, model_path,
-                                                          scenario.obstacles)
+            illustration, to_pose = add_display_geometry(builder, model_path,
+                                                         scenario.obstacles)
             builder.Connect(clik.get_commanded_position_output_port(), to_pose.get_input_port())
         period_vis = scenario.visualization.publish_period
         visualizer = MeshcatVisualizer.AddToBuilder(

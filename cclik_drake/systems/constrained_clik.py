@@ -9,17 +9,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import (
-    BasicVector,
-    Context,
-    Diagram,
-    LeafSystem,
-    State,
-    ValueProducer,
-)
+from pydrake.systems.framework import Context, Diagram, State
 
-from cclik_drake.core.clik import limit_joint_velocity
 from cclik_drake.core.methods import (
     METHOD_NAMES,
     MethodConfig,
@@ -29,8 +20,8 @@ from cclik_drake.core.methods import (
 )
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model, task_set
+from cclik_drake.systems.controller_base import JointPositionController
 from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK, DrakeDiffIkConfig
-from cclik_drake.systems.robot_kinematics import RobotKinematics
 
 __all__ = [
     "ALL_METHOD_NAMES",
@@ -43,14 +34,6 @@ __all__ = [
 #: :class:`ConstrainedClik`) and ``"drake_diffik"`` (Drake's differential IK, run by
 #: :class:`cclik_drake.systems.drake_diffik.DrakeDiffIk`).
 ALL_METHOD_NAMES: tuple[str, ...] = (*METHOD_NAMES, DRAKE_DIFFIK)
-
-_log = logging.getLogger(__name__)
-
-# Overshoot beyond a joint limit that counts as a last-resort clamp [rad or m]. Smaller
-# ones are still clamped but not counted: a weighted joint resting at its limit creeps
-# by ~1e-10 per step (its weight is capped, not infinite), which is rounding, not a
-# constraint violation (the same tolerance as RUN.npz's limit check).
-_CLAMP_COUNT_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -188,7 +171,7 @@ def _redirect_targets(robot: RobotModel, task_names: Sequence[str]) -> list[list
     return targets
 
 
-class ConstrainedClik(LeafSystem):
+class ConstrainedClik(JointPositionController):
     """Constrained closed-loop inverse kinematics controller.
 
     Every ``1/rate`` seconds it evaluates the task Jacobians (MultibodyPlant) and the
@@ -236,7 +219,9 @@ class ConstrainedClik(LeafSystem):
     positions [m] and velocities [m/s] in task order; ``measured_state`` is ``[q; v]``
     (2n). ``commanded_position`` (n) [rad or m], ``commanded_velocity`` (n), and
     ``desired_state`` ``[q; q̇]`` (2n) for a servo plant. ``pair_distance`` (np) signed
-    distance of every checked pair at the last update [m] (``inf`` if not computed),
+    distance of every checked pair at the last update [m] (``inf`` before the first
+    update; a pair beyond the method's influence distance, whose distance is culled in
+    the broad phase, reads as that distance: it is at least that far),
     ``weights`` (n) the diagonal of ``W`` used, ``task_error`` (3 nt) ``x_r − x`` at the
     last update, ``counters`` ``[steps, clamp_count, fallback_count, step_time_s]`` (the
     last entry is the wall time of the last update [s], for benchmarks).
@@ -250,149 +235,57 @@ class ConstrainedClik(LeafSystem):
         q_initial: (n,) initial joint positions; default the model's neutral pose.
     """
 
+    # The shared warnings and debug messages keep this module's logger name.
+    _log = logging.getLogger(__name__)
+
     def __init__(self, *, robot_diagram: Diagram, robot: RobotModel,
                  config: ConstrainedClikConfig | None = None,
                  q_initial: np.ndarray | None = None) -> None:
-        super().__init__()
-        self._config = config or ConstrainedClikConfig()
-        self._config.validate()
-        if self._config.method.name == DRAKE_DIFFIK:
+        config = config or ConstrainedClikConfig()
+        config.validate()
+        if config.method.name == DRAKE_DIFFIK:
             raise ConfigError("method 'drake_diffik' runs in cclik_drake.systems.drake_diffik."
                               "DrakeDiffIk, not ConstrainedClik (make_controller picks it)")
-        self._robot = robot
-        self._task_names = self._config.resolved_task_names()
-        self._kin = RobotKinematics(robot_diagram, robot, self._task_names)
-        n = robot.plant.num_positions()
-        nt = len(self._task_names)
-        self._n, self._nt, self._np = n, nt, len(robot.collision_pairs)
-        self._dt = 1.0 / self._config.rate
-        self._last_reference_warning = -np.inf  # [s] see _warn_non_finite_reference
+        super().__init__(config=config, robot_diagram=robot_diagram, robot=robot,
+                         q_initial=q_initial)
+        n = self._n
         self._method = self._config.method
-        gains = np.array([self._config.task_gains.get(name, self._method.clik.gains)
-                          for name in self._task_names])
-        self._gains = np.repeat(gains, 3)
-        scale = self._config.joint_velocity_limit_scale
-        self._qdot_max = robot.v_limit * scale if scale > 0 else None
-        self._q_lower = np.asarray(robot.q_lower, dtype=float)
-        self._q_upper = np.asarray(robot.q_upper, dtype=float)
+        self._gains = np.repeat(self._descriptor_gains(), 3)
         self._targets = _redirect_targets(robot, self._task_names)
         self._pair_keys = tuple(pair.name for pair in robot.collision_pairs)
         self._pair_index = {key: j for j, key in enumerate(self._pair_keys)}
         self._jacobian_distance = self._influence_distance()
-        q0 = np.asarray(robot.q_neutral if q_initial is None else q_initial, dtype=float)
-        if q0.shape != (n,) or not np.all(np.isfinite(q0)):
-            raise ConfigError(f"q_initial must be {n} finite joint positions, got {q0}")
-        q0 = np.clip(q0, self._q_lower, self._q_upper)
+        # Broad-phase culling: pairs beyond the influence distance take no part in the
+        # method, so their distances are not computed; pair_distance reports them as the
+        # influence distance (a lower bound, kept finite). The unconstrained clik still
+        # reports every distance.
+        self._query_distance = (self._jacobian_distance
+                                if np.isfinite(self._jacobian_distance) else np.inf)
 
-        self._q_index = self.DeclareDiscreteState(q0)
-        self._qdot_index = self.DeclareDiscreteState(n)
+        self._declare_joint_state()  # q (state 0), q̇
         self._distance_index = self.DeclareDiscreteState(np.full(self._np, np.inf))
         self._weights_index = self.DeclareDiscreteState(np.ones(n))
-        self._error_index = self.DeclareDiscreteState(3 * nt)
-        self._counters_index = self.DeclareDiscreteState(4)
+        self._declare_task_state()  # task error, counters
         # The Δ-rule history of eqs 10 and 16 as discrete state (cheap to copy, unlike an
         # abstract Python value): [valid flag, |∂H/∂q| (n)] and, per checked pair,
         # [valid flag, |∂P_j/∂q| (n)].
         self._history_H_index = self.DeclareDiscreteState(1 + n)
         self._history_P_index = self.DeclareDiscreteState(self._np * (1 + n))
 
-        self._reference_position = self.DeclareVectorInputPort("reference_position", 3 * nt)
-        self._reference_velocity = self.DeclareVectorInputPort("reference_velocity", 3 * nt)
-        self._measured_state = None
-        if self._config.feedback_from_measured:
-            self._measured_state = self.DeclareVectorInputPort("measured_state", 2 * n)
+        self._declare_inputs_and_robot_contexts(robot_diagram)
 
-        self._robot_context_cache = self.DeclareCacheEntry(
-            description="controller robot context at q",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
-                calc=self._calc_robot_context),
-            prerequisites_of_calc={self.discrete_state_ticket(self._q_index)},
-        )
-
-        if self._measured_state is not None:
-            self._measured_context_cache = self.DeclareCacheEntry(
-                description="controller robot context at the measured q",
-                value_producer=ValueProducer(
-                    allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
-                    calc=self._calc_measured_context),
-                prerequisites_of_calc={self._measured_state.ticket()},
-            )
-
-        self.DeclareStateOutputPort("commanded_position", self._q_index)
-        self.DeclareStateOutputPort("commanded_velocity", self._qdot_index)
-        self.DeclareVectorOutputPort(
-            "desired_state", 2 * n, self._calc_desired_state,
-            prerequisites_of_calc={self.discrete_state_ticket(self._q_index),
-                                   self.discrete_state_ticket(self._qdot_index)})
+        self._declare_joint_outputs()  # commanded_position, commanded_velocity, desired_state
         self.DeclareStateOutputPort("pair_distance", self._distance_index)
         self.DeclareStateOutputPort("weights", self._weights_index)
-        self.DeclareStateOutputPort("task_error", self._error_index)
-        self.DeclareStateOutputPort("counters", self._counters_index)
+        self._declare_task_outputs()  # task_error, counters
 
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
 
-    # -- accessors -------------------------------------------------------------------
-    @property
-    def config(self) -> ConstrainedClikConfig:
-        """The configuration (do not mutate)."""
-        return self._config
-
-    @property
-    def task_names(self) -> tuple[str, ...]:
-        """Descriptor names in the order of the stacked ports."""
-        return self._task_names
-
-    @property
-    def robot(self) -> RobotModel:
-        """The controller's robot handles."""
-        return self._robot
-
-    @property
-    def kinematics(self) -> RobotKinematics:
-        """The kinematics/distance evaluator of the controller's robot diagram."""
-        return self._kin
-
+    # -- accessors (the shared ones are in JointPositionController) ------------------
     @property
     def redirect_targets(self) -> list[list[tuple]]:
         """Per checked pair, the (descriptor index, sign) the virtual surface may shift."""
         return self._targets
-
-    @property
-    def period(self) -> float:
-        """Controller period [s]."""
-        return self._dt
-
-    def get_reference_position_input_port(self):
-        """Input (3 nt): reference descriptor positions [m]."""
-        return self._reference_position
-
-    def get_reference_velocity_input_port(self):
-        """Input (3 nt): reference descriptor velocities [m/s]."""
-        return self._reference_velocity
-
-    def get_measured_state_input_port(self):
-        """Input (2n) ``[q; v]``; exists only with ``feedback_from_measured``."""
-        if self._measured_state is None:
-            raise ConfigError("measured_state input exists only with feedback_from_measured")
-        return self._measured_state
-
-    def get_commanded_position_output_port(self):
-        """Output (n): commanded joint positions."""
-        return self.GetOutputPort("commanded_position")
-
-    def get_commanded_velocity_output_port(self):
-        """Output (n): commanded joint velocities."""
-        return self.GetOutputPort("commanded_velocity")
-
-    def get_desired_state_output_port(self):
-        """Output (2n): ``[q; q̇]`` for a servo plant."""
-        return self.GetOutputPort("desired_state")
-
-    def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
-        """Set the joint state ``q`` (n,) in ``context`` (e.g. a pre-settled start)."""
-        q = np.clip(np.asarray(q, dtype=float), self._q_lower, self._q_upper)
-        context.get_mutable_discrete_state(self._q_index).SetFromVector(q)
 
     # -- calculations ----------------------------------------------------------------
     def _influence_distance(self) -> float:
@@ -408,20 +301,19 @@ class ConstrainedClik(LeafSystem):
             return m.virtual_surface.critical_distance
         return max(m.weighting.influence_distance, m.hybrid_critical_distance)
 
-    def _calc_robot_context(self, context: Context, value: AbstractValue) -> None:
-        robot_context = value.get_mutable_value()
-        q = context.get_discrete_state(self._q_index).get_value()
-        self._kin.set_positions(robot_context, q)
-
     def _read_history(self, context: Context) -> StepHistory:
-        """The per-pair Δ-rule history (keyed by pair name) from the discrete state."""
+        """The per-pair Δ-rule history (keyed by pair name) from the discrete state.
+
+        The arrays are read-only views of the state (``clik_step`` does not modify its
+        history; the update writes the next one into the new state).
+        """
         n = self._n
         h = context.get_discrete_state(self._history_H_index).get_value()
         P = context.get_discrete_state(self._history_P_index).get_value().reshape(-1, 1 + n)
+        keys = self._pair_keys
         return StepHistory(
-            prev_abs_grad_H=h[1:].copy() if h[0] > 0 else None,
-            prev_abs_grad_P={self._pair_keys[j]: P[j, 1:].copy()
-                             for j in np.flatnonzero(P[:, 0] > 0)})
+            prev_abs_grad_H=h[1:] if h[0] > 0 else None,
+            prev_abs_grad_P={keys[j]: P[j, 1:] for j in np.flatnonzero(P[:, 0] > 0)})
 
     def _write_history(self, state: State, history: StepHistory) -> None:
         n = self._n
@@ -429,46 +321,16 @@ class ConstrainedClik(LeafSystem):
         if history.prev_abs_grad_H is not None:
             h[0], h[1:] = 1.0, history.prev_abs_grad_H
         P = np.zeros((self._np, 1 + n))
-        for key, grad in history.prev_abs_grad_P.items():
-            j = self._pair_index[key]
-            P[j, 0], P[j, 1:] = 1.0, grad
+        if history.prev_abs_grad_P:
+            rows = [self._pair_index[key] for key in history.prev_abs_grad_P]
+            P[rows, 0] = 1.0
+            P[rows, 1:] = list(history.prev_abs_grad_P.values())
         state.get_mutable_discrete_state(self._history_H_index).SetFromVector(h)
         state.get_mutable_discrete_state(self._history_P_index).SetFromVector(P.reshape(-1))
 
-    def _calc_measured_context(self, context: Context, value: AbstractValue) -> None:
-        q = self._measured_state.Eval(context)[:self._n]
-        self._kin.set_positions(value.get_mutable_value(), q)
-
-    def _calc_desired_state(self, context: Context, output: BasicVector) -> None:
-        q = context.get_discrete_state(self._q_index).get_value()
-        qdot = context.get_discrete_state(self._qdot_index).get_value()
-        output.SetFromVector(np.concatenate([q, qdot]))
-
-    def _warn_non_finite_reference(self, t: float, ok: np.ndarray) -> None:
-        # Logging only, not state: at most one warning per second of simulated time, so a
-        # stream of bad samples does not flood the log at the controller rate (a new
-        # simulation starting at an earlier time warns again).
-        last = self._last_reference_warning
-        if last <= t < last + 1.0:
-            return
-        self._last_reference_warning = t
-        held = [name for k, name in enumerate(self._task_names) if not ok[3 * k]]
-        _log.warning("non-finite reference for %s at t=%.4f s; holding those descriptors "
-                     "(warning at most once per second)", ", ".join(held), t)
-
     def _update(self, context: Context, state: State) -> None:
         started = time.perf_counter()
-        q = context.get_discrete_state(self._q_index).get_value().copy()
-        robot_context = self._robot_context_cache.Eval(context)
-        if self._measured_state is not None:
-            q_feedback = np.asarray(self._measured_state.Eval(context)[:self._n], dtype=float)
-            if np.all(np.isfinite(q_feedback)):
-                # Close the loop on the measured configuration.
-                robot_context = self._measured_context_cache.Eval(context)
-                q = q_feedback.copy()
-        x_ref = np.asarray(self._reference_position.Eval(context), dtype=float)
-        x_dot_ref = np.asarray(self._reference_velocity.Eval(context), dtype=float)
-        counters = context.get_discrete_state(self._counters_index).get_value().copy()
+        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         history = self._read_history(context)
 
         tasks = self._kin.task_kinematics(robot_context)
@@ -476,14 +338,14 @@ class ConstrainedClik(LeafSystem):
         # Per descriptor (3 rows): a non-finite reference position holds the descriptor
         # where it is (no error, no feed-forward); a non-finite velocity alone drops the
         # feed-forward. The other descriptors and the constraints keep acting.
-        position_ok = np.repeat(np.isfinite(x_ref.reshape(-1, 3)).all(axis=1), 3)
-        velocity_ok = np.repeat(np.isfinite(x_dot_ref.reshape(-1, 3)).all(axis=1), 3)
-        if not (position_ok.all() and velocity_ok.all()):
-            self._warn_non_finite_reference(context.get_time(), position_ok & velocity_ok)
-            error = np.where(position_ok, error, 0.0)
-            x_dot_ref = np.where(position_ok & velocity_ok, x_dot_ref, 0.0)
+        finite = self._check_references(context.get_time(), x_ref, x_dot_ref)
+        if finite is not None:
+            position_ok, ok = finite
+            error = np.where(np.repeat(position_ok, 3), error, 0.0)
+            x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
         pairs = self._kin.pair_distances(robot_context,
-                                         jacobian_distance=self._jacobian_distance)
+                                         jacobian_distance=self._jacobian_distance,
+                                         max_distance=self._query_distance)
         step_input = StepInput(
             q=q, q_min=self._q_lower, q_max=self._q_upper, J=tasks.J,
             x_dot_ref=x_dot_ref, error=error, gains=self._gains,
@@ -492,27 +354,13 @@ class ConstrainedClik(LeafSystem):
             pair_gradient=pairs.gradient, pair_normal=pairs.nhat_BA_W,
             pair_targets=[self._targets[i] for i in pairs.active],
             num_checked_pairs=self._np, dt=self._dt, qdot_max=self._qdot_max)
-        result = clik_step(self._method, step_input, history)
-        qdot, w, new_history = result.qdot, result.w, result.history
-        fallback = bool(result.fallback_used)
-        if self._qdot_max is not None:
-            qdot, _ = limit_joint_velocity(qdot, self._qdot_max)
-        q_next = q + self._dt * qdot
-        q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
-        if np.any(np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE):
-            counters[1] += 1
-            _log.debug("joint clamp at t=%.4f", context.get_time())
-        counters[0] += 1
-        counters[2] += int(fallback)
-        counters[3] = time.perf_counter() - started
-        state.get_mutable_discrete_state(self._q_index).SetFromVector(q_clamped)
-        state.get_mutable_discrete_state(self._qdot_index).SetFromVector(
-            (q_clamped - q) / self._dt)
-        state.get_mutable_discrete_state(self._distance_index).SetFromVector(pairs.distance)
-        state.get_mutable_discrete_state(self._weights_index).SetFromVector(w)
-        state.get_mutable_discrete_state(self._error_index).SetFromVector(error)
-        state.get_mutable_discrete_state(self._counters_index).SetFromVector(counters)
-        self._write_history(state, new_history)
+        result = clik_step(self._method, step_input, history, config_validated=True)
+        self._finish_step(context, state, started=started, q=q, qdot=result.qdot,
+                          error=error, fallback=bool(result.fallback_used))
+        state.get_mutable_discrete_state(self._distance_index).SetFromVector(
+            np.minimum(pairs.distance, self._query_distance))
+        state.get_mutable_discrete_state(self._weights_index).SetFromVector(result.w)
+        self._write_history(state, result.history)
 
 
 def make_constrained_clik(*, model_path=None, obstacles=(), config=None,

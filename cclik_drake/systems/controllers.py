@@ -10,12 +10,13 @@ import numpy as np
 
 from cclik_drake.model import Obstacle, load_robot_model
 from cclik_drake.systems.constrained_clik import ConstrainedClik, ConstrainedClikConfig
+from cclik_drake.systems.controller_base import JointPositionController
 from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK, DrakeDiffIk
 
 __all__ = ["Controller", "make_controller"]
 
-Controller = ConstrainedClik | DrakeDiffIk
-"""Either controller; both have the same ports, accessors and discrete state 0 = q."""
+Controller = JointPositionController
+"""Either controller (their common base): the same ports, accessors and discrete state 0 = q."""
 
 
 def make_controller(*, config: ConstrainedClikConfig, model_path: str | Path | None = None,

@@ -52,12 +52,10 @@ from pydrake.systems.framework import (
     BasicVector,
     BusValue,
     Context,
-    LeafSystem,
     State,
     ValueProducer,
 )
 
-from cclik_drake.core.clik import limit_joint_velocity
 from cclik_drake.exceptions import ConfigError, ModelError
 
 # The two helpers below are what add_robot_model does to a plant between parsing and
@@ -66,11 +64,11 @@ from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import (
     Obstacle,
     RobotModel,
-    _add_joint_descriptor_frames,
-    _add_obstacles,
+    add_joint_descriptor_frames,
+    add_obstacles,
     resolve_model_path,
 )
-from cclik_drake.systems.robot_kinematics import RobotKinematics
+from cclik_drake.systems.controller_base import JointPositionController
 
 if TYPE_CHECKING:
     from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
@@ -99,9 +97,6 @@ COMMAND_MODES = ("velocity", "pose")
 _POSITION_MASK = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 # Stand-in for "no limit" where Drake needs a finite number [m/s or rad/s].
 _UNLIMITED_SPEED = 1e3
-# Overshoot beyond a joint limit counted as a last-resort clamp [rad or m] (as in
-# ConstrainedClik: smaller ones are rounding and are clamped without being counted).
-_CLAMP_COUNT_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -272,8 +267,8 @@ def load_collision_checker_model(
         raise ModelError(f"cannot load robot model {path}: {first}") from exc
     if len(instances) != 1:
         raise ModelError(f"{path}: expected exactly one model, found {len(instances)}")
-    _add_obstacles(plant, obstacles)
-    _add_joint_descriptor_frames(plant, instances[0])
+    add_obstacles(plant, obstacles)
+    add_joint_descriptor_frames(plant, instances[0])
     plant.Finalize()
     diagram = builder.Build()
     diagram.set_name("drake_diffik_robot")
@@ -319,7 +314,7 @@ def _restrict_to_checked_pairs(checker: SceneGraphCollisionChecker, robot: Robot
     checker.SetCollisionFilterMatrix(matrix)
 
 
-class DrakeDiffIk(LeafSystem):
+class DrakeDiffIk(JointPositionController):
     """Drake's ``DifferentialInverseKinematicsSystem`` with the ports of ConstrainedClik.
 
     Every ``1/rate`` seconds it forms the task command of every descriptor frame
@@ -385,20 +380,18 @@ class DrakeDiffIk(LeafSystem):
         q_initial: (n,) initial joint positions; default the model's neutral pose.
     """
 
+    # The shared warnings and debug messages keep this module's logger name.
+    _log = _log
+
     def __init__(self, *, config: "ConstrainedClikConfig | None" = None,
                  model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = (),
                  q_initial: np.ndarray | None = None) -> None:
-        super().__init__()
         if config is None:
             from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 
             config = ConstrainedClikConfig()
             config.method.name = DRAKE_DIFFIK
         config.validate()
-        self._config = config
-        recipe_config = config.drake_diffik
-        self._diffik_config = recipe_config
-        self._task_names = config.resolved_task_names()
 
         robot_diagram, robot = load_collision_checker_model(model_path=model_path,
                                                             obstacles=obstacles)
@@ -409,28 +402,12 @@ class DrakeDiffIk(LeafSystem):
                 implicit_context_parallelism=Parallelism(False))
         robot_diagram = checker.model()
         _restrict_to_checked_pairs(checker, robot)
+        super().__init__(config=config, robot_diagram=robot_diagram, robot=robot,
+                         q_initial=q_initial)
+        self._diffik_config = config.drake_diffik
         self._checker = checker  # keeps the checker (and its RobotDiagram) alive
         self._robot_diagram = robot_diagram
-        self._robot = robot
-        self._kin = RobotKinematics(robot_diagram, robot, self._task_names)
-
-        plant = robot.plant
-        n = plant.num_positions()
-        nt = len(self._task_names)
-        self._n, self._nt, self._np = n, nt, len(robot.collision_pairs)
-        self._dt = 1.0 / config.rate
-        self._last_reference_warning = -np.inf  # [s] see _warn_non_finite_reference
-        gains = np.array([config.task_gains.get(name, config.method.clik.gains)
-                          for name in self._task_names])
-        self._gains = gains  # (nt,) [1/s]
-        scale = config.joint_velocity_limit_scale
-        self._qdot_max = robot.v_limit * scale if scale > 0 else None
-        self._q_lower = np.asarray(robot.q_lower, dtype=float)
-        self._q_upper = np.asarray(robot.q_upper, dtype=float)
-        q0 = np.asarray(robot.q_neutral if q_initial is None else q_initial, dtype=float)
-        if q0.shape != (n,) or not np.all(np.isfinite(q0)):
-            raise ConfigError(f"q_initial must be {n} finite joint positions, got {q0}")
-        q0 = np.clip(q0, self._q_lower, self._q_upper)
+        self._gains = self._descriptor_gains()  # (nt,) [1/s]
         self._q_neutral = np.asarray(robot.q_neutral, dtype=float)
 
         self._frame_names = [robot.task_frames[name].scoped_name().to_string()
@@ -438,26 +415,11 @@ class DrakeDiffIk(LeafSystem):
         self._diffik = self._make_diffik_system(checker, robot)
         self._silencer = _stdout_silencer()
 
-        # q must stay discrete state 0 (settle_initial_pose reads it by index).
-        self._q_index = self.DeclareDiscreteState(q0)
-        self._qdot_index = self.DeclareDiscreteState(n)
-        self._nominal_index = self.DeclareDiscreteState(q0)
-        self._error_index = self.DeclareDiscreteState(3 * nt)
-        self._counters_index = self.DeclareDiscreteState(4)
+        self._declare_joint_state()  # q (state 0: settle_initial_pose reads it), q̇
+        self._nominal_index = self.DeclareDiscreteState(self._q_initial)
+        self._declare_task_state()  # task error, counters
 
-        self._reference_position = self.DeclareVectorInputPort("reference_position", 3 * nt)
-        self._reference_velocity = self.DeclareVectorInputPort("reference_velocity", 3 * nt)
-        self._measured_state = None
-        if config.feedback_from_measured:
-            self._measured_state = self.DeclareVectorInputPort("measured_state", 2 * n)
-
-        self._robot_context_cache = self.DeclareCacheEntry(
-            description="controller robot context at q",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
-                calc=self._calc_robot_context),
-            prerequisites_of_calc={self.discrete_state_ticket(self._q_index)},
-        )
+        self._declare_inputs_and_robot_contexts(robot_diagram)
         # Scratch storage (no inputs, never invalidated): the DiffIK system's context,
         # whose input ports are fixed anew at every update.
         self._diffik_context_scratch = self.DeclareCacheEntry(
@@ -467,28 +429,14 @@ class DrakeDiffIk(LeafSystem):
                 calc=lambda context, value: None),
             prerequisites_of_calc={self.nothing_ticket()},
         )
-        if self._measured_state is not None:
-            self._measured_context_cache = self.DeclareCacheEntry(
-                description="controller robot context at the measured q",
-                value_producer=ValueProducer(
-                    allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
-                    calc=self._calc_measured_context),
-                prerequisites_of_calc={self._measured_state.ticket()},
-            )
 
-        self.DeclareStateOutputPort("commanded_position", self._q_index)
-        self.DeclareStateOutputPort("commanded_velocity", self._qdot_index)
-        self.DeclareVectorOutputPort(
-            "desired_state", 2 * n, self._calc_desired_state,
-            prerequisites_of_calc={self.discrete_state_ticket(self._q_index),
-                                   self.discrete_state_ticket(self._qdot_index)})
+        self._declare_joint_outputs()  # commanded_position, commanded_velocity, desired_state
         self.DeclareVectorOutputPort(
             "pair_distance", self._np, self._calc_pair_distance,
             prerequisites_of_calc={self.discrete_state_ticket(self._q_index)})
-        self.DeclareVectorOutputPort("weights", n, self._calc_weights,
+        self.DeclareVectorOutputPort("weights", self._n, self._calc_weights,
                                      prerequisites_of_calc={self.nothing_ticket()})
-        self.DeclareStateOutputPort("task_error", self._error_index)
-        self.DeclareStateOutputPort("counters", self._counters_index)
+        self._declare_task_outputs()  # task_error, counters
 
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
 
@@ -527,26 +475,11 @@ class DrakeDiffIk(LeafSystem):
                       time_step=self._dt, K_VX=cfg.pose_gain,
                       Vd_TG_limit=SpatialVelocity(limit))
 
-    # -- accessors -------------------------------------------------------------------
-    @property
-    def config(self) -> "ConstrainedClikConfig":
-        """The configuration (do not mutate)."""
-        return self._config
-
-    @property
-    def task_names(self) -> tuple[str, ...]:
-        """Descriptor names in the order of the stacked ports."""
-        return self._task_names
-
+    # -- accessors (the shared ones are in JointPositionController) ------------------
     @property
     def robot(self) -> RobotModel:
         """The controller's robot handles (plant of the collision checker's RobotDiagram)."""
         return self._robot
-
-    @property
-    def kinematics(self) -> RobotKinematics:
-        """The kinematics/distance evaluator of the controller's robot diagram."""
-        return self._kin
 
     @property
     def collision_checker(self) -> SceneGraphCollisionChecker:
@@ -558,57 +491,13 @@ class DrakeDiffIk(LeafSystem):
         """The wrapped Drake system (evaluated in this system's own scratch context)."""
         return self._diffik
 
-    @property
-    def period(self) -> float:
-        """Controller period [s]."""
-        return self._dt
-
-    def get_reference_position_input_port(self):
-        """Input (3 nt): reference descriptor positions [m]."""
-        return self._reference_position
-
-    def get_reference_velocity_input_port(self):
-        """Input (3 nt): reference descriptor velocities [m/s]."""
-        return self._reference_velocity
-
-    def get_measured_state_input_port(self):
-        """Input (2n) ``[q; v]``; exists only with ``feedback_from_measured``."""
-        if self._measured_state is None:
-            raise ConfigError("measured_state input exists only with feedback_from_measured")
-        return self._measured_state
-
-    def get_commanded_position_output_port(self):
-        """Output (n): commanded joint positions."""
-        return self.GetOutputPort("commanded_position")
-
-    def get_commanded_velocity_output_port(self):
-        """Output (n): commanded joint velocities."""
-        return self.GetOutputPort("commanded_velocity")
-
-    def get_desired_state_output_port(self):
-        """Output (2n): ``[q; q̇]`` for a servo plant."""
-        return self.GetOutputPort("desired_state")
-
     def set_initial_positions(self, context: Context, q: np.ndarray) -> None:
         """Set the joint state ``q`` (n,) in ``context``; it is also the "initial" posture."""
-        q = np.clip(np.asarray(q, dtype=float), self._q_lower, self._q_upper)
-        context.get_mutable_discrete_state(self._q_index).SetFromVector(q)
+        super().set_initial_positions(context, q)  # clamps q to the joint limits
+        q = context.get_discrete_state(self._q_index).get_value()
         context.get_mutable_discrete_state(self._nominal_index).SetFromVector(q)
 
     # -- calculations ----------------------------------------------------------------
-    def _calc_robot_context(self, context: Context, value: AbstractValue) -> None:
-        q = context.get_discrete_state(self._q_index).get_value()
-        self._kin.set_positions(value.get_mutable_value(), q)
-
-    def _calc_measured_context(self, context: Context, value: AbstractValue) -> None:
-        q = self._measured_state.Eval(context)[:self._n]
-        self._kin.set_positions(value.get_mutable_value(), q)
-
-    def _calc_desired_state(self, context: Context, output: BasicVector) -> None:
-        q = context.get_discrete_state(self._q_index).get_value()
-        qdot = context.get_discrete_state(self._qdot_index).get_value()
-        output.SetFromVector(np.concatenate([q, qdot]))
-
     def _calc_pair_distance(self, context: Context, output: BasicVector) -> None:
         robot_context = self._robot_context_cache.Eval(context)
         pairs = self._kin.pair_distances(robot_context, jacobian_distance=-np.inf,
@@ -617,17 +506,6 @@ class DrakeDiffIk(LeafSystem):
 
     def _calc_weights(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(np.ones(self._n))
-
-    def _warn_non_finite_reference(self, t: float, ok: np.ndarray) -> None:
-        # Logging only, not state (as in ConstrainedClik): at most once per second of
-        # simulated time.
-        last = self._last_reference_warning
-        if last <= t < last + 1.0:
-            return
-        self._last_reference_warning = t
-        held = [name for k, name in enumerate(self._task_names) if not ok[k]]
-        _log.warning("non-finite reference for %s at t=%.4f s; holding those descriptors "
-                     "(warning at most once per second)", ", ".join(held), t)
 
     def _task_command(self, x: np.ndarray, x_ref: np.ndarray,
                       x_dot_ref: np.ndarray) -> BusValue:
@@ -645,28 +523,18 @@ class DrakeDiffIk(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         started = time.perf_counter()
-        q = context.get_discrete_state(self._q_index).get_value().copy()
-        robot_context = self._robot_context_cache.Eval(context)
-        if self._measured_state is not None:
-            q_feedback = np.asarray(self._measured_state.Eval(context)[:self._n], dtype=float)
-            if np.all(np.isfinite(q_feedback)):
-                robot_context = self._measured_context_cache.Eval(context)
-                q = q_feedback.copy()
-        x_ref = np.asarray(self._reference_position.Eval(context), dtype=float)
-        x_dot_ref = np.asarray(self._reference_velocity.Eval(context), dtype=float)
-        counters = context.get_discrete_state(self._counters_index).get_value().copy()
+        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         x = self._kin.task_positions(robot_context)  # (nt, 3)
         # As in ConstrainedClik: a descriptor with a non-finite reference position is held
         # where it is (no error, no feed-forward); a non-finite velocity alone drops the
         # feed-forward; the other descriptors and the constraints keep acting.
         x_ref = x_ref.reshape(-1, 3)
         x_dot_ref = x_dot_ref.reshape(-1, 3)
-        position_ok = np.isfinite(x_ref).all(axis=1)  # (nt,)
-        velocity_ok = np.isfinite(x_dot_ref).all(axis=1)
-        if not (position_ok.all() and velocity_ok.all()):
-            self._warn_non_finite_reference(context.get_time(), position_ok & velocity_ok)
+        finite = self._check_references(context.get_time(), x_ref, x_dot_ref)
+        if finite is not None:
+            position_ok, ok = finite  # (nt,) each
             x_ref = np.where(position_ok[:, None], x_ref, x)
-            x_dot_ref = np.where((position_ok & velocity_ok)[:, None], x_dot_ref, 0.0)
+            x_dot_ref = np.where(ok[:, None], x_dot_ref, 0.0)
         error = (x_ref - x).reshape(-1)
         bus = self._task_command(x, x_ref, x_dot_ref)
         qdot = self._solve(context, q, bus)
@@ -674,21 +542,8 @@ class DrakeDiffIk(LeafSystem):
         if not np.any(qdot) and np.any(error):
             fallback = True  # Drake returns exactly zero when the QP fails
             _log.debug("drake_diffik QP failed at t=%.4f", context.get_time())
-        if self._qdot_max is not None:
-            qdot, _ = limit_joint_velocity(qdot, self._qdot_max)
-        q_next = q + self._dt * qdot
-        q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
-        if np.any(np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE):
-            counters[1] += 1
-            _log.debug("joint clamp at t=%.4f", context.get_time())
-        counters[0] += 1
-        counters[2] += int(fallback)
-        counters[3] = time.perf_counter() - started
-        state.get_mutable_discrete_state(self._q_index).SetFromVector(q_clamped)
-        state.get_mutable_discrete_state(self._qdot_index).SetFromVector(
-            (q_clamped - q) / self._dt)
-        state.get_mutable_discrete_state(self._error_index).SetFromVector(error)
-        state.get_mutable_discrete_state(self._counters_index).SetFromVector(counters)
+        self._finish_step(context, state, started=started, q=q, qdot=qdot, error=error,
+                          fallback=fallback)
 
     def _solve(self, context: Context, q: np.ndarray, bus: BusValue) -> np.ndarray:
         """Evaluate the wrapped DiffIK system at ``q`` for the command ``bus``."""

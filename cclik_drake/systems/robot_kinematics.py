@@ -18,6 +18,8 @@ from cclik_drake.model import RobotModel
 
 __all__ = ["PairDistances", "RobotKinematics", "TaskKinematics"]
 
+_ORIGIN = np.zeros(3)
+
 
 class TaskKinematics(NamedTuple):
     """Positions and translational Jacobians of the task descriptors.
@@ -81,20 +83,36 @@ class RobotKinematics:
         inspector = robot.scene_graph.model_inspector()
         # Pair identity: (id_A, id_B) as stored in RobotModel; Drake may report either order.
         self._pair_index: dict[tuple, tuple[int, bool]] = {}
-        self._pair_frames: list[tuple] = []
         for index, pair in enumerate(robot.collision_pairs):
             self._pair_index[(pair.geometry_id_a, pair.geometry_id_b)] = (index, False)
             self._pair_index[(pair.geometry_id_b, pair.geometry_id_a)] = (index, True)
-            self._pair_frames.append((
-                self._body_frame_of(inspector, pair.geometry_id_a),
-                self._body_frame_of(inspector, pair.geometry_id_b),
-            ))
-        # Pose of each geometry in its body frame, to express witness points on the body.
-        self._X_BG = {}
-        for pair in robot.collision_pairs:
-            for geometry_id in (pair.geometry_id_a, pair.geometry_id_b):
-                self._X_BG[geometry_id] = inspector.GetPoseInFrame(geometry_id)
         self.num_pairs = len(robot.collision_pairs)
+        # Per pair and side: the slot of the body the geometry is attached to (the world,
+        # for a fixed obstacle, has its own slot with a zero Jacobian) and the geometry's
+        # pose in that body frame, to express witness points on the body.
+        self._body_frames = [self._world_frame]
+        self._world_slot = 0
+        slots: dict = {}
+        sides = []
+        for pair in robot.collision_pairs:
+            side = []
+            for geometry_id in (pair.geometry_id_a, pair.geometry_id_b):
+                frame = self._body_frame_of(inspector, geometry_id)
+                if frame is None:
+                    slot = self._world_slot
+                else:
+                    slot = slots.setdefault(int(frame.index()), len(self._body_frames))
+                    if slot == len(self._body_frames):
+                        self._body_frames.append(frame)
+                X_BG = inspector.GetPoseInFrame(geometry_id)
+                side.append((slot, X_BG.rotation().matrix(), X_BG.translation()))
+            sides.append(side)
+        self._num_bodies = len(self._body_frames)
+        # Side tables: entry j is side A of pair j, entry num_pairs + j its side B.
+        ordered = [side[0] for side in sides] + [side[1] for side in sides]
+        self._side_body = np.array([entry[0] for entry in ordered], dtype=int).reshape(-1)
+        self._side_R_BG = np.array([entry[1] for entry in ordered]).reshape(-1, 3, 3)
+        self._side_p_BG = np.array([entry[2] for entry in ordered]).reshape(-1, 3)
 
     def _body_frame_of(self, inspector, geometry_id):
         """Body frame a geometry is attached to, or None for the world (a fixed obstacle)."""
@@ -135,57 +153,87 @@ class RobotKinematics:
                        max_distance: float = np.inf, jacobians: bool = True) -> PairDistances:
         """Signed distances of all checked pairs; witness data for pairs below a distance.
 
+        Witness-point Jacobians are built from one spatial Jacobian per body involved
+        (``J_p = J_v − [p − p_Bo]_× J_ω``), not one Drake call per witness point.
+
         Args:
             root_context: Context of the robot diagram (positions already set).
             jacobian_distance: Pairs with ``d < jacobian_distance`` [m] get witness
                 points, normals and Jacobians (the influence distance of the method;
                 pairs beyond it are culled from the constraint terms).
             max_distance: Drake's broad-phase culling distance [m]; pairs beyond it are
-                reported as ``inf``.
+                reported as ``inf`` (a controller passes its influence distance, so far
+                pairs cost nothing).
             jacobians: False skips the Jacobians (zeros) when only witness points matter.
         """
-        plant = self.robot.plant
         plant_context = self.plant_context(root_context)
         sg_context = self.robot.scene_graph.GetMyContextFromRoot(root_context)
         query = self.robot.scene_graph.get_query_output_port().Eval(sg_context)
         results = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
         distance = np.full(self.num_pairs, np.inf)
         close: list[tuple] = []
+        pair_index = self._pair_index
         for result in results:
-            entry = self._pair_index.get((result.id_A, result.id_B))
+            entry = pair_index.get((result.id_A, result.id_B))
             if entry is None:
                 continue  # a pair the robot model does not check (should not happen)
-            index, swapped = entry
-            distance[index] = result.distance
-            if result.distance >= jacobian_distance:
-                continue
-            p_WCa = query.GetPoseInWorld(result.id_A) @ result.p_ACa
-            p_WCb = query.GetPoseInWorld(result.id_B) @ result.p_BCb
-            # Witness points in their body frames (for the point Jacobians).
-            p_BCa = self._X_BG[result.id_A] @ result.p_ACa
-            p_BCb = self._X_BG[result.id_B] @ result.p_BCb
-            nhat = np.asarray(result.nhat_BA_W, dtype=float)
-            if swapped:
-                p_WCa, p_WCb, nhat = p_WCb, p_WCa, -nhat
-                p_BCa, p_BCb = p_BCb, p_BCa
-            close.append((index, p_WCa, p_WCb, nhat, p_BCa, p_BCb))
+            index = entry[0]
+            d = result.distance
+            distance[index] = d
+            if d < jacobian_distance:
+                close.append((index, entry[1], result))
         close.sort(key=lambda item: item[0])
         k = len(close)
         n = self.num_positions
-        active = np.array([item[0] for item in close], dtype=int)
-        p_WCa = np.array([item[1] for item in close]).reshape(k, 3)
-        p_WCb = np.array([item[2] for item in close]).reshape(k, 3)
-        nhat_BA_W = np.array([item[3] for item in close]).reshape(k, 3)
-        J_a = np.zeros((k, 3, n))
-        J_b = np.zeros((k, 3, n))
-        for row, item in enumerate(close if jacobians else ()):
-            frame_a, frame_b = self._pair_frames[item[0]]
-            for frame, p_BC, J_out in ((frame_a, item[4], J_a), (frame_b, item[5], J_b)):
-                if frame is None:
-                    continue
-                J_out[row] = plant.CalcJacobianTranslationalVelocity(
-                    plant_context, JacobianWrtVariable.kV, frame, p_BC,
+        active = np.fromiter((item[0] for item in close), dtype=int, count=k)
+        # Witness points in their geometry frames and Drake's normal, in the model's
+        # (A, B) order (a swapped result exchanges the points and flips the normal);
+        # rows 0..k-1 are side A, rows k..2k-1 side B.
+        p_GC = np.empty((2 * k, 3))
+        nhat_BA_W = np.empty((k, 3))
+        for row, (_, swapped, result) in enumerate(close):
+            if swapped:
+                p_GC[row], p_GC[k + row] = result.p_BCb, result.p_ACa
+                nhat_BA_W[row] = result.nhat_BA_W
+                nhat_BA_W[row] *= -1.0
+            else:
+                p_GC[row], p_GC[k + row] = result.p_ACa, result.p_BCb
+                nhat_BA_W[row] = result.nhat_BA_W
+        side = np.concatenate([active, active + self.num_pairs])  # (2k,) into the tables
+        slot = self._side_body[side]  # (2k,) body slot of each witness point
+        # p_BC = R_BG p_GC + p_BG, then r = R_WB p_BC = p_WC − p_WBo.
+        p_BC = (self._side_R_BG[side] @ p_GC[:, :, None])[:, :, 0] + self._side_p_BG[side]
+        R_WB = np.empty((self._num_bodies, 3, 3))
+        p_WB = np.zeros((self._num_bodies, 3))
+        R_WB[self._world_slot] = np.eye(3)
+        J_WB = np.zeros((self._num_bodies, 6, n)) if jacobians else None
+        plant = self.robot.plant
+        for b in set(slot.tolist()) - {self._world_slot}:
+            frame = self._body_frames[b]
+            X_WB = frame.CalcPoseInWorld(plant_context)
+            R_WB[b], p_WB[b] = X_WB.rotation().matrix(), X_WB.translation()
+            if jacobians:
+                J_WB[b] = plant.CalcJacobianSpatialVelocity(
+                    plant_context, JacobianWrtVariable.kV, frame, _ORIGIN,
                     self._world_frame, self._world_frame)
-        gradient = np.einsum("ki,kin->kn", nhat_BA_W, J_a - J_b)
-        return PairDistances(distance=distance, active=active, p_WCa=p_WCa, p_WCb=p_WCb,
+        r = (R_WB[slot] @ p_BC[:, :, None])[:, :, 0]  # (2k, 3)
+        p_WC = r + p_WB[slot]
+        if jacobians:
+            J = _point_jacobians(J_WB[slot], r)  # (2k, 3, n)
+        else:
+            J = np.zeros((2 * k, 3, n))
+        J_a, J_b = J[:k], J[k:]
+        gradient = (nhat_BA_W[:, None, :] @ (J_a - J_b))[:, 0, :]  # (k, n)
+        return PairDistances(distance=distance, active=active, p_WCa=p_WC[:k], p_WCb=p_WC[k:],
                              nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b, gradient=gradient)
+
+
+def _point_jacobians(J_WB: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Translational Jacobians (k, 3, n) of points at ``r`` (k, 3) from their bodies'
+    origins, from the bodies' spatial Jacobians ``J_WB`` (k, 6, n) (rows [ω; v], world):
+    ``v_P = v_Bo + ω × r``, i.e. ``J_P = J_v − [r]_× J_ω``."""
+    skew = np.zeros((r.shape[0], 3, 3))  # [r]_×
+    skew[:, 0, 1], skew[:, 0, 2] = -r[:, 2], r[:, 1]
+    skew[:, 1, 0], skew[:, 1, 2] = r[:, 2], -r[:, 0]
+    skew[:, 2, 0], skew[:, 2, 1] = -r[:, 1], r[:, 0]
+    return J_WB[:, 3:] - skew @ J_WB[:, :3]
