@@ -19,10 +19,12 @@ from cclik_drake.typed_yaml import load_typed_yaml, read_yaml_mapping
 
 __all__ = [
     "DEFAULT_MOTION",
+    "MultipleScenariosError",
     "ReferenceConfig",
     "Scenario",
     "ServoConfig",
     "VisualizationConfig",
+    "apply_setting",
     "load_scenarios",
     "load_scenario",
     "resolve_model_path",
@@ -157,6 +159,19 @@ def load_scenarios(path: str | Path) -> dict[str, Scenario]:
     return {str(key.value): load_scenario(path, str(key.value)) for key, _ in root.value}
 
 
+class MultipleScenariosError(InputFileError):
+    """A file of several named scenarios was loaded as one scenario (no name given).
+
+    Attributes:
+        names: The scenario names in the file.
+    """
+
+    def __init__(self, path: str | Path, names: list[str], *, how: str = "by name") -> None:
+        self.names = list(names)
+        super().__init__(path, f"holds {len(names)} named scenario(s), {', '.join(names)}; "
+                               f"choose one {how}")
+
+
 def load_scenario(path: str | Path, name: str | None = None, *,
                   overrides: str | None = None) -> Scenario:
     """Load one scenario (``name`` of a multi-scenario file, or the whole file).
@@ -179,8 +194,7 @@ def load_scenario(path: str | Path, name: str | None = None, *,
         if names and not set(names) & fields and all(
                 isinstance(value, yaml.MappingNode) or value.tag.endswith(":null")
                 for _, value in root.value):
-            raise InputFileError(path, f"holds {len(names)} named scenario(s), "
-                                 f"{', '.join(names)}; choose one by name")
+            raise MultipleScenariosError(path, names)
     scenario = load_typed_yaml(path, schema=Scenario, what=_WHAT, child_name=name,
                                defaults=Scenario())
     if overrides:

@@ -156,6 +156,18 @@ def test_missing_motion_file_and_bad_options(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_multi_scenario_file_asks_for_scenario_name(tmp_path, capsys):
+    scenarios = tmp_path / "two.yaml"
+    scenarios.write_text("A:\n  duration: 0.1\nB:\n  duration: 0.2\n")
+    out = tmp_path / "out.npz"
+    assert main(["retarget", "default", "--out", str(out), "--scenario", str(scenarios)]) == 2
+    err = capsys.readouterr().err
+    assert "A, B" in err and "--scenario-name NAME" in err and len(err.splitlines()) == 1
+    assert main(["retarget", "default", "--out", str(out), "--scenario", str(scenarios),
+                 "--scenario-name", "B", "--no-progress"]) == 0
+    assert "0.20 s" in capsys.readouterr().out
+
+
 def test_unknown_rig_asks_for_a_joint_map(tmp_path, capsys):
     """A valid BVH of a rig without a built-in map is a clear error, not a crash."""
     path = tmp_path / "tiny.bvh"

@@ -11,7 +11,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.scenario import Scenario, apply_setting, load_scenario
+from cclik_drake.scenario import (
+    MultipleScenariosError,
+    Scenario,
+    apply_setting,
+    load_scenario,
+)
 from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
 from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK
 
@@ -95,7 +100,11 @@ def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "h
 def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scenario:
     """Build the scenario: the file given by --scenario (or defaults), then the flags."""
     if args.scenario:
-        scenario = load_scenario(args.scenario, args.scenario_name)
+        try:
+            scenario = load_scenario(args.scenario, args.scenario_name)
+        except MultipleScenariosError as exc:
+            raise MultipleScenariosError(exc.path, exc.names,
+                                         how="with --scenario-name NAME") from None
     else:
         scenario = Scenario()
         scenario.clik.method.name = args.default_method
