@@ -251,12 +251,12 @@ def collision_weights(grad_P: ArrayLike, prev_abs_grad_P: ArrayLike | None) -> N
     collision: weighted.
 
     Args:
-        grad_P: :math:`\\nabla P_j`, shape (n,) [1/rad].
-        prev_abs_grad_P: :math:`|\\nabla P_j|` of the previous step for the *same* pair,
-            shape (n,), or None.
+        grad_P: :math:`\\nabla P_j`, shape (n,) [1/rad], or (k, n) for k pairs at once.
+        prev_abs_grad_P: :math:`|\\nabla P_j|` of the previous step for the *same* pair(s),
+            the shape of ``grad_P``, or None.
 
     Returns:
-        Weights, shape (n,), each >= 1 [-].
+        Weights, the shape of ``grad_P``, each >= 1 [-].
     """
     return gradient_weights(grad_P, prev_abs_grad_P)
 

@@ -146,21 +146,21 @@ def gradient_weights(grad: ArrayLike, prev_abs_grad: ArrayLike | None) -> NDArra
 
     Without a previous value (first step, or a constraint seen for the first time)
     every joint is treated as moving toward the constraint, i.e. weighted: the
-    conservative choice.
+    conservative choice (the same as a previous value of 0).
 
     Args:
-        grad: Current gradient g, shape (n,).
-        prev_abs_grad: :math:`|g|` of the previous step, shape (n,), or None.
+        grad: Current gradient g, shape (n,), or (k, n) for k constraints at once.
+        prev_abs_grad: :math:`|g|` of the previous step, the shape of ``grad``, or None.
 
     Returns:
-        Diagonal weights, shape (n,), each >= 1 [-].
+        Diagonal weights, the shape of ``grad``, each >= 1 [-].
 
     Raises:
         ConfigError: On mismatched shapes.
     """
     abs_g = np.abs(np.asarray(grad, dtype=float))
-    if abs_g.ndim != 1:
-        raise ConfigError(f"expected a gradient of shape (n,), got {abs_g.shape}")
+    if abs_g.ndim not in (1, 2):
+        raise ConfigError(f"expected a gradient of shape (n,) or (k, n), got {abs_g.shape}")
     w = 1.0 + abs_g
     if prev_abs_grad is None:
         return w

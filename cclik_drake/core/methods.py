@@ -22,6 +22,7 @@ from cclik_drake.core.collision_weighting import (
     MAX_WEIGHT,
     collision_gradient,
     collision_potential_derivative,
+    collision_weights,
     composite_weights,
 )
 from cclik_drake.core.gradient_projection import gradient_projection_velocity
@@ -448,14 +449,14 @@ def _weights(
     if predicted:
         W_pairs = np.where(grad_P * qdot0 > 0.0, 1.0 + abs_P, 1.0)
     else:
-        # eq 16; a pair without history has prev = 0, i.e. counts as approaching.
+        # eq 16 per pair; a pair without history has prev = 0, i.e. counts as approaching.
         prev = np.zeros((k, n))
         previous = history.prev_abs_grad_P
         for j, key in enumerate(x.keys):
             p = previous.get(key)
             if p is not None:
                 prev[j] = p
-        W_pairs = np.where(abs_P - prev >= 0.0, 1.0 + abs_P, 1.0)
+        W_pairs = collision_weights(grad_P, prev)
     W_pairs = W_pairs[x.d <= cfg.influence_distance]  # (k_near, n) W_COL_j diagonals
     w = composite_weights(w_jl, W_pairs, num_checked_pairs, max_weight=cfg.max_weight)
     prev_P = dict(zip(x.keys, abs_P, strict=True))
@@ -596,7 +597,7 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
                                   damping=c.damping)
     else:
         w = np.ones(n)
-    lam = c.damping if c.max_damping == 0.0 else damping_schedule(
+    lam = damping_schedule(
         x.J,
         w,
         damping=c.damping,

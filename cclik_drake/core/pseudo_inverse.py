@@ -225,7 +225,8 @@ def damping_schedule(
 
     which is continuous at :math:`\\sigma_{min} = \\varepsilon` and reaches
     :math:`\\lambda_0^2 + \\lambda_{max}^2` at a singularity. With
-    ``max_damping == 0`` the schedule is off and no SVD is computed.
+    ``max_damping == 0`` the schedule is off: ``damping`` is returned without looking at
+    ``J`` (no SVD, no check of ``J`` and ``w``).
 
     Args:
         J: Task Jacobian, shape (m, n).
@@ -241,12 +242,15 @@ def damping_schedule(
     Raises:
         ConfigError: On negative dampings or a non-positive threshold.
     """
-    J, w, lam0 = _check_inputs(J, w, damping)
+    lam0 = float(damping)
+    if not np.isfinite(lam0) or lam0 < 0.0:
+        raise ConfigError(f"expected damping lambda finite and >= 0, got {damping!r}")
     lam_max = float(max_damping)
     if not np.isfinite(lam_max) or lam_max < 0.0:
         raise ConfigError(f"expected max_damping finite and >= 0, got {max_damping!r}")
     if lam_max == 0.0:
-        return lam0
+        return lam0  # schedule off: J and w are not needed (nor checked)
+    J, w, lam0 = _check_inputs(J, w, damping)
     eps = float(singular_threshold)
     if not np.isfinite(eps) or eps <= 0.0:
         raise ConfigError(

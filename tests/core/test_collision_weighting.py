@@ -174,3 +174,16 @@ def test_composite_weights_eqs_21_to_23():
     assert np.all(huge == MAX_WEIGHT)
     with pytest.raises(ConfigError, match="num_checked_pairs"):
         composite_weights(w_jl, W_pairs, 2)
+
+
+def test_collision_weights_of_several_pairs_equal_the_pairwise_rule():
+    """The (k, n) form used per step equals eq 16 applied pair by pair."""
+    rng = np.random.default_rng(5)
+    grad = rng.normal(size=(4, 6)) * 10.0
+    prev = np.abs(grad) + rng.normal(size=(4, 6))
+    stacked = collision_weights(grad, prev)
+    for j in range(4):
+        np.testing.assert_array_equal(stacked[j], collision_weights(grad[j], prev[j]))
+    # A pair without history (prev = 0) is weighted on every joint, as with None.
+    np.testing.assert_array_equal(collision_weights(grad, np.zeros_like(grad)),
+                                  collision_weights(grad, None))
