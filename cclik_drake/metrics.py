@@ -14,7 +14,18 @@ import numpy as np
 
 from cclik_drake.run_record import RunRecord, summarize
 
-__all__ = ["METRIC_KEYS", "pair_statistics", "rms_joint_acceleration", "run_metrics"]
+__all__ = [
+    "CHATTER_SPEED",
+    "METRIC_KEYS",
+    "joint_speed_excess",
+    "pair_statistics",
+    "rms_joint_acceleration",
+    "run_metrics",
+    "velocity_chatter",
+]
+
+CHATTER_SPEED = 0.5
+"""Joint speed both sides of a sign flip must exceed for it to count as chatter [rad/s]."""
 
 METRIC_KEYS: tuple[str, ...] = (
     "frames",
@@ -32,6 +43,11 @@ METRIC_KEYS: tuple[str, ...] = (
     "peak_qdot_rad_s",
     "peak_qdot_joint",
     "rms_qddot_rad_s2",
+    "velocity_flips",
+    "velocity_joint_steps",
+    "velocity_chatter_per_1000",
+    "joint_speed_violations",
+    "max_speed_ratio",
     "clamp_steps",
     "step_time_median_s",
     "step_time_p99_s",
@@ -64,6 +80,54 @@ def rms_joint_acceleration(record: RunRecord) -> float:
     return float(np.sqrt(np.mean(a ** 2)))
 
 
+def velocity_chatter(t: np.ndarray, q: np.ndarray, threshold: float = CHATTER_SPEED
+                     ) -> tuple[int, int]:
+    """Sign flips of the finite-difference joint velocity with ``|q̇|`` above ``threshold``.
+
+    ``q̇_k = (q_{k+1} − q_k)/(t_{k+1} − t_k)``; a joint-step ``k`` (one joint, two
+    consecutive velocities) flips when ``q̇_k q̇_{k+1} < 0`` and both ``|q̇_k|`` and
+    ``|q̇_{k+1}|`` exceed ``threshold`` (state units: rad/s, m/s for translations).
+
+    Args:
+        t: (N,) sample times [s].
+        q: (N, nq) joint positions.
+        threshold: Speed both sides must exceed [rad/s].
+
+    Returns:
+        ``(flips, joint_steps)`` with ``joint_steps = (N − 2) nq`` (0 for N < 3).
+    """
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if t.shape[0] < 3 or q.ndim != 2 or q.shape[1] == 0:
+        return 0, 0
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]  # (N-1, nq)
+    before, after = v[:-1], v[1:]
+    flips = ((before * after < 0.0) & (np.abs(before) > threshold)
+             & (np.abs(after) > threshold))
+    return int(np.count_nonzero(flips)), int(flips.size)
+
+
+def joint_speed_excess(t: np.ndarray, q: np.ndarray, v_limit: np.ndarray,
+                       tolerance: float = 1e-6) -> tuple[int, float]:
+    """Joint-steps whose finite-difference speed exceeds its limit, and the worst ratio.
+
+    Args:
+        t: (N,) sample times [s].
+        q: (N, nq) joint positions.
+        v_limit: (nq,) speed limits (> 0; inf: unlimited).
+        tolerance: Relative excess not counted (rounding of the integration).
+
+    Returns:
+        ``(violations, max |q̇_j| / v_limit_j)``; ``(0, 0.0)`` for fewer than 2 frames.
+    """
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if t.shape[0] < 2 or q.shape[1] == 0:
+        return 0, 0.0
+    ratio = np.abs(np.diff(q, axis=0) / np.diff(t)[:, None]) / np.asarray(v_limit, dtype=float)
+    return int(np.count_nonzero(ratio > 1.0 + tolerance)), float(ratio.max())
+
+
 def pair_statistics(record: RunRecord, count: int | None = None) -> list[dict[str, Any]]:
     """Per checked pair: minimum distance, its time and penetrating frames, closest first.
 
@@ -92,16 +156,20 @@ def pair_statistics(record: RunRecord, count: int | None = None) -> list[dict[st
     return rows if count is None else rows[:count]
 
 
-def run_metrics(record: RunRecord) -> dict[str, Any]:
+def run_metrics(record: RunRecord, v_limit: np.ndarray | None = None) -> dict[str, Any]:
     """Every number the report and the benchmark show for one run (JSON-ready).
 
     Penetration, minimum distance, task deviation, joint limits, peak speed and step
     times are those of :func:`cclik_drake.run_record.summarize`; added here are the
     largest deviation of any descriptor, the RMS joint acceleration (smoothness), and
-    the number of steps in which the controller had to clamp a joint to its limits.
+    the velocity chatter (:func:`velocity_chatter`; ``velocity_flips`` of
+    ``velocity_joint_steps``, and per 1,000 joint-steps), the joint speeds against
+    ``v_limit`` (:func:`joint_speed_excess`), and the number of steps in which the
+    controller had to clamp a joint to its limits.
 
     Args:
         record: The run.
+        v_limit: (nq,) joint speed limits of the model; None: speed checks are None.
 
     Returns:
         A dict with the keys of :data:`METRIC_KEYS` (``measured`` is None unless the
@@ -121,6 +189,10 @@ def run_metrics(record: RunRecord) -> dict[str, Any]:
             "min_distance_m": _finite_or_none(s.measured.min_distance),
             "min_distance_pair": s.measured.min_distance_pair,
         }
+    flips, joint_steps = velocity_chatter(record.t, record.q)
+    speed_violations, speed_ratio = None, None
+    if v_limit is not None:
+        speed_violations, speed_ratio = joint_speed_excess(record.t, record.q, v_limit)
     return {
         "frames": s.frames,
         "duration_s": s.duration,
@@ -138,6 +210,11 @@ def run_metrics(record: RunRecord) -> dict[str, Any]:
         "peak_qdot_rad_s": _finite_or_none(s.peak_qdot),
         "peak_qdot_joint": s.peak_qdot_joint,
         "rms_qddot_rad_s2": rms_joint_acceleration(record),
+        "velocity_flips": flips,
+        "velocity_joint_steps": joint_steps,
+        "velocity_chatter_per_1000": 1e3 * flips / joint_steps if joint_steps else 0.0,
+        "joint_speed_violations": speed_violations,
+        "max_speed_ratio": _finite_or_none(speed_ratio),
         "clamp_steps": clamp_steps,
         "step_time_median_s": _finite_or_none(s.step_time_median),
         "step_time_p99_s": _finite_or_none(s.step_time_p99),
