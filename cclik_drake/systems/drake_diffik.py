@@ -80,6 +80,8 @@ __all__ = [
     "DrakeDiffIk",
     "DrakeDiffIkConfig",
     "load_collision_checker_model",
+    "make_diffik_collision_checker",
+    "make_diffik_system",
 ]
 
 _log = logging.getLogger(__name__)
@@ -314,6 +316,76 @@ def _restrict_to_checked_pairs(checker: SceneGraphCollisionChecker, robot: Robot
     checker.SetCollisionFilterMatrix(matrix)
 
 
+def make_diffik_collision_checker(
+    *, model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = ()
+) -> tuple[SceneGraphCollisionChecker, RobotModel]:
+    """The ``SceneGraphCollisionChecker`` of ``drake_diffik``, restricted to the checked pairs.
+
+    Its ``model()`` is the robot's ``RobotDiagram`` (:func:`load_collision_checker_model`)
+    and ``robot`` holds that diagram's plant.
+
+    Raises:
+        ModelError: As :func:`load_collision_checker_model`, or a checked pair that the
+            checker always filters.
+    """
+    robot_diagram, robot = load_collision_checker_model(model_path=model_path,
+                                                        obstacles=obstacles)
+    with _quiet_drake_info():
+        checker = SceneGraphCollisionChecker(
+            model=robot_diagram, robot_model_instances=[robot.model_instance],
+            edge_step_size=0.05, env_collision_padding=0.0, self_collision_padding=0.0,
+            implicit_context_parallelism=Parallelism(False))
+    _restrict_to_checked_pairs(checker, robot)
+    return checker, robot
+
+
+def make_diffik_system(cfg: DrakeDiffIkConfig, *, checker: SceneGraphCollisionChecker,
+                       robot: RobotModel, frame_names: Sequence[str], time_step: float,
+                       joint_velocity_limit_scale: float
+                       ) -> DifferentialInverseKinematicsSystem:
+    """Drake's ``DifferentialInverseKinematicsSystem`` with the ``drake_diffik`` recipe.
+
+    Args:
+        cfg: The recipe.
+        checker: From :func:`make_diffik_collision_checker`.
+        robot: The checker's robot handles.
+        frame_names: Scoped names of the goal (task) frames, in the task order.
+        time_step: Controller period [s].
+        joint_velocity_limit_scale: Multiplier on the model's velocity limits (0: none).
+    """
+    DiffIk = DifferentialInverseKinematicsSystem
+    masks = {name: _POSITION_MASK for name in frame_names}
+    recipe = DiffIk.Recipe()
+    recipe.AddIngredient(DiffIk.LeastSquaresCost(DiffIk.LeastSquaresCost.Config(
+        cartesian_qp_weight=cfg.cartesian_qp_weight, cartesian_axis_masks=masks)))
+    recipe.AddIngredient(DiffIk.JointCenteringCost(DiffIk.JointCenteringCost.Config(
+        posture_gain=cfg.posture_gain, cartesian_axis_masks=masks)))
+    plant = robot.plant
+    limits = JointLimits(plant)
+    scale = joint_velocity_limit_scale
+    v_upper = np.asarray(limits.velocity_upper(), dtype=float)
+    v_lower = np.asarray(limits.velocity_lower(), dtype=float)
+    if scale > 0:
+        v_upper, v_lower = scale * v_upper, scale * v_lower
+    else:  # 0 disables the limit (as in ConstrainedClik); Drake needs finite numbers
+        v_upper = np.full_like(v_upper, _UNLIMITED_SPEED)
+        v_lower = -v_upper
+    limits = JointLimits(limits.position_lower(), limits.position_upper(), v_lower,
+                         v_upper, limits.acceleration_lower(),
+                         limits.acceleration_upper())
+    recipe.AddIngredient(DiffIk.JointVelocityLimitConstraint(
+        DiffIk.JointVelocityLimitConstraint.Config(
+            min_margin=cfg.joint_limit_min_margin,
+            influence_margin=cfg.joint_limit_influence_margin), limits))
+    recipe.AddIngredient(DiffIk.CollisionConstraint(DiffIk.CollisionConstraint.Config(
+        safety_distance=cfg.safety_distance, influence_distance=cfg.influence_distance)))
+    limit = np.concatenate([np.full(3, _UNLIMITED_SPEED), np.full(3, cfg.pose_speed_limit)])
+    return DiffIk(recipe=recipe, task_frame=plant.world_frame().scoped_name().to_string(),
+                  collision_checker=checker, active_dof=DofMask(plant.num_positions(), True),
+                  time_step=time_step, K_VX=cfg.pose_gain,
+                  Vd_TG_limit=SpatialVelocity(limit))
+
+
 class DrakeDiffIk(JointPositionController):
     """Drake's ``DifferentialInverseKinematicsSystem`` with the ports of ConstrainedClik.
 
@@ -393,15 +465,9 @@ class DrakeDiffIk(JointPositionController):
             config.method.name = DRAKE_DIFFIK
         config.validate()
 
-        robot_diagram, robot = load_collision_checker_model(model_path=model_path,
-                                                            obstacles=obstacles)
-        with _quiet_drake_info():
-            checker = SceneGraphCollisionChecker(
-                model=robot_diagram, robot_model_instances=[robot.model_instance],
-                edge_step_size=0.05, env_collision_padding=0.0, self_collision_padding=0.0,
-                implicit_context_parallelism=Parallelism(False))
+        checker, robot = make_diffik_collision_checker(model_path=model_path,
+                                                       obstacles=obstacles)
         robot_diagram = checker.model()
-        _restrict_to_checked_pairs(checker, robot)
         super().__init__(config=config, robot_diagram=robot_diagram, robot=robot,
                          q_initial=q_initial)
         self._diffik_config = config.drake_diffik
@@ -442,38 +508,10 @@ class DrakeDiffIk(JointPositionController):
 
     def _make_diffik_system(self, checker: SceneGraphCollisionChecker,
                             robot: RobotModel) -> DifferentialInverseKinematicsSystem:
-        cfg = self._diffik_config
-        DiffIk = DifferentialInverseKinematicsSystem
-        masks = {name: _POSITION_MASK for name in self._frame_names}
-        recipe = DiffIk.Recipe()
-        recipe.AddIngredient(DiffIk.LeastSquaresCost(DiffIk.LeastSquaresCost.Config(
-            cartesian_qp_weight=cfg.cartesian_qp_weight, cartesian_axis_masks=masks)))
-        recipe.AddIngredient(DiffIk.JointCenteringCost(DiffIk.JointCenteringCost.Config(
-            posture_gain=cfg.posture_gain, cartesian_axis_masks=masks)))
-        plant = robot.plant
-        limits = JointLimits(plant)
-        scale = self._config.joint_velocity_limit_scale
-        v_upper = np.asarray(limits.velocity_upper(), dtype=float)
-        v_lower = np.asarray(limits.velocity_lower(), dtype=float)
-        if scale > 0:
-            v_upper, v_lower = scale * v_upper, scale * v_lower
-        else:  # 0 disables the limit (as in ConstrainedClik); Drake needs finite numbers
-            v_upper = np.full_like(v_upper, _UNLIMITED_SPEED)
-            v_lower = -v_upper
-        limits = JointLimits(limits.position_lower(), limits.position_upper(), v_lower,
-                             v_upper, limits.acceleration_lower(),
-                             limits.acceleration_upper())
-        recipe.AddIngredient(DiffIk.JointVelocityLimitConstraint(
-            DiffIk.JointVelocityLimitConstraint.Config(
-                min_margin=cfg.joint_limit_min_margin,
-                influence_margin=cfg.joint_limit_influence_margin), limits))
-        recipe.AddIngredient(DiffIk.CollisionConstraint(DiffIk.CollisionConstraint.Config(
-            safety_distance=cfg.safety_distance, influence_distance=cfg.influence_distance)))
-        limit = np.concatenate([np.full(3, _UNLIMITED_SPEED), np.full(3, cfg.pose_speed_limit)])
-        return DiffIk(recipe=recipe, task_frame=plant.world_frame().scoped_name().to_string(),
-                      collision_checker=checker, active_dof=DofMask(plant.num_positions(), True),
-                      time_step=self._dt, K_VX=cfg.pose_gain,
-                      Vd_TG_limit=SpatialVelocity(limit))
+        return make_diffik_system(
+            self._diffik_config, checker=checker, robot=robot, frame_names=self._frame_names,
+            time_step=self._dt,
+            joint_velocity_limit_scale=self._config.joint_velocity_limit_scale)
 
     # -- accessors (the shared ones are in JointPositionController) ------------------
     @property
