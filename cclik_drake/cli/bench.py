@@ -12,7 +12,14 @@ Run every clip of a motions folder (.bvh and DeepMimic .txt, character files ski
 through every method and task set, in parallel worker processes, and write
 results.json (one record per run, software versions, machine) and REPORT.md with
 tables and figures (penetration, RMS deviation by method for 8 and 4 tasks as in the
-paper's Figs 10-11, joint limits, smoothness, step times, cost growth).
+paper's Figs 10-11, joint limits, smoothness, step times, cost growth) and the targets.
+
+The methods of one clip and task set run one after the other in one worker, together
+with Drake's bare loop (DifferentialInverseKinematicsSystem stepped by hand: inputs
+fixed, Eval, integrate), so the speed comparison is made against what a Drake user
+runs, on the same machine state. The default method and hybrid also simulate the
+servos (--servo). A retarget study times `cclik-drake retarget CLIP --end 20` in-process
+and from the shell, and the interpreter start-up and imports.
 
 results.json is rewritten atomically after every finished run: Ctrl-C keeps the
 finished runs (and writes REPORT.md from them), and --resume skips runs already
@@ -31,7 +38,7 @@ def _csv(kind):
 
 def add_parser(subparsers) -> None:
     """Register the ``bench`` subcommand."""
-    from cclik_drake.benchmark import BENCH_METHODS, BENCH_TASK_SETS
+    from cclik_drake.benchmark import BENCH_METHODS, BENCH_TASK_SETS, SERVO_METHODS
 
     parser = subparsers.add_parser(
         "bench", help="benchmark every clip x method x task set; write results.json + "
@@ -43,9 +50,9 @@ def add_parser(subparsers) -> None:
                         help="output folder (default: benchmarks)")
     parser.add_argument("--workers", type=int, default=2, metavar="N",
                         help="worker processes (default 2)")
-    parser.add_argument("--methods", type=_csv(str), default=BENCH_METHODS, metavar="A,B",
-                        help="comma-separated methods (default: " + ",".join(BENCH_METHODS)
-                             + ")")
+    parser.add_argument("--methods", type=_csv(str), default=None, metavar="A,B",
+                        help="comma-separated methods (default: those of "
+                             + ",".join(BENCH_METHODS) + " that this version has)")
     parser.add_argument("--tasks", type=_csv(int), default=BENCH_TASK_SETS, metavar="8,4",
                         help="comma-separated task set sizes (default 8,4)")
     parser.add_argument("--clips", default=None, metavar="GLOB",
@@ -59,6 +66,16 @@ def add_parser(subparsers) -> None:
                                            "(default)")
     parser.add_argument("--no-cost-growth", dest="cost_growth", action="store_false",
                         help="skip the cost-growth study")
+    parser.add_argument("--no-retarget-timing", dest="retarget_timing",
+                        action="store_false", default=True,
+                        help="skip the retarget study (in-process and shell wall clock of "
+                             "retarget on a 20 s slice, start-up and import times)")
+    parser.add_argument("--no-bare-loop", dest="bare_loop", action="store_false",
+                        default=True, help="do not time Drake's bare loop")
+    parser.add_argument("--servo-methods", type=_csv(str), default=SERVO_METHODS,
+                        metavar="A,B",
+                        help="methods whose runs also simulate the servos, besides the "
+                             "default method (default: " + ",".join(SERVO_METHODS) + ")")
     parser.add_argument("--set", dest="settings", action="append", default=[],
                         metavar="FIELD=VALUE",
                         help="override a scenario field in every run, e.g. "
@@ -69,13 +86,16 @@ def add_parser(subparsers) -> None:
 
 def _command(args: argparse.Namespace) -> str:
     """The command line as typed, or its canonical equivalent when called in-process."""
+    from cclik_drake.benchmark import SERVO_METHODS
+
     if Path(sys.argv[0]).name == "cclik-drake" and "bench" in sys.argv[1:]:
         return shlex.join(["cclik-drake", *sys.argv[1:]])
     parts = ["cclik-drake", "bench", "--out", str(args.out), "--workers", str(args.workers)]
     if args.motions:
         parts += ["--motions", str(args.motions)]
-    parts += ["--methods", ",".join(args.methods), "--tasks",
-              ",".join(str(t) for t in args.tasks)]
+    if args.methods:
+        parts += ["--methods", ",".join(args.methods)]
+    parts += ["--tasks", ",".join(str(t) for t in args.tasks)]
     if args.clips:
         parts += ["--clips", args.clips]
     if args.duration is not None:
@@ -84,6 +104,12 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--resume")
     if not args.cost_growth:
         parts.append("--no-cost-growth")
+    if not args.retarget_timing:
+        parts.append("--no-retarget-timing")
+    if not args.bare_loop:
+        parts.append("--no-bare-loop")
+    if tuple(args.servo_methods) != SERVO_METHODS:
+        parts += ["--servo-methods", ",".join(args.servo_methods)]
     for setting in args.settings:
         parts += ["--set", setting]
     return shlex.join(parts)
@@ -96,17 +122,19 @@ def run(args: argparse.Namespace) -> int:
 
     options = BenchOptions(
         motions=Path(args.motions) if args.motions else motions_dir(),
-        out=Path(args.out), workers=args.workers, methods=tuple(args.methods),
+        out=Path(args.out), workers=args.workers,
+        methods=tuple(args.methods) if args.methods else None,
         tasks=tuple(args.tasks), clips=args.clips, duration=args.duration,
         resume=args.resume, cost_growth=args.cost_growth,
         progress=not args.no_progress and sys.stderr.isatty(), command=_command(args),
-        settings=tuple(args.settings))
+        settings=tuple(args.settings), retarget_timing=args.retarget_timing,
+        bare_loop=args.bare_loop, servo_methods=tuple(args.servo_methods))
     result = run_benchmark(options)
     ok = len(result.runs) - len(result.failed)
     main_runs = sum(1 for r in result.runs if r.get("kind") == "main")
     print(f"{len(result.runs)} runs ({main_runs} benchmark, {len(result.runs) - main_runs} "
-          f"cost-growth): {ok} finished, {len(result.failed)} failed; results in "
-          f"{result.results_path}")
+          f"bare-loop, cost-growth and retarget): {ok} finished, {len(result.failed)} "
+          f"failed; results in {result.results_path}")
     for run_record in result.failed:
         print(f"  failed: {run_record['key']}: {run_record.get('error', '')}")
     if result.report_path is not None:
