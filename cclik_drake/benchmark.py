@@ -89,7 +89,7 @@ COST_TASK_SETS: tuple[tuple[str, ...], ...] = (
 """Descriptor sets (2, 4, 6, 8) of the step-time-vs-tasks study."""
 
 COST_METHODS: tuple[str, ...] = ("clik", "hybrid", "constrained_qp", "drake_diffik")
-"""Methods timed in the cost study (the baseline, the paper's method, Drake's)."""
+"""Methods timed in the cost study (those among the benchmark's methods)."""
 
 RESULTS_FORMAT = "cclik_drake.bench/1"
 _RESULTS_NAME = "results.json"
@@ -599,7 +599,7 @@ def _cost_jobs(options: BenchOptions, clips: Sequence[Path]) -> list[dict[str, A
     duration = _COST_SLICE_S if options.duration is None else min(_COST_SLICE_S,
                                                                    options.duration)
     jobs = []
-    for method in COST_METHODS:
+    for method in (m for m in COST_METHODS if m in options.methods):
         for count in COST_PAIR_OBSTACLES:
             jobs.append({"kind": "cost_pairs", "key": f"cost_pairs|{method}|{count}",
                          "clip": relative, "clip_path": path, "method": method, "tasks": 8,
