@@ -375,3 +375,22 @@ def test_top_imports_sum_own_import_time_per_package():
     assert "pydrake" in names and "cclik_drake" in names
     seconds = [s for _, s in ranked]
     assert seconds == sorted(seconds, reverse=True) and seconds[0] > 0
+
+
+def test_startup_probe_times_each_command_three_times(monkeypatch):
+    calls = []
+
+    def fake_wall(argv):
+        calls.append(tuple(argv))
+        return {"pass": 0.02, "import cclik_drake.cli": 0.05}.get(argv[-1], 0.7)
+
+    monkeypatch.setattr(benchmark, "_wall", fake_wall)
+    monkeypatch.setattr(benchmark, "_top_imports", lambda: [["pydrake", 0.4]])
+    job = {"kind": "startup", "key": "startup", "clip": CLIP, "clip_path": CLIP,
+           "method": "-", "tasks": 8, "duration": None, "duration_cap": None}
+    result = benchmark._run_job(job)
+    assert result["status"] == "ok", result
+    assert result["startup"] == {"python_s": 0.02, "import_cli_s": 0.05,
+                                 "import_retarget_s": 0.7, "help_s": 0.7}
+    assert len(calls) == 12 and calls[-1][-1] == "--help"
+    assert calls[-1][0].endswith("cclik-drake") or calls[-1][-2] == "cclik_drake.cli"
