@@ -52,12 +52,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cclik_drake.exceptions import CclikError
+from cclik_drake.exceptions import CclikError, ConfigError
 
 __all__ = [
     "COMMAND_MODES",
     "MAX_DATAGRAM_BYTES",
     "MAX_JOINTS",
+    "POSE_VERSIONS",
     "PROTOCOL_VERSION",
     "UNIT_SCALES",
     "UP_AXES",
@@ -73,7 +74,12 @@ __all__ = [
 ]
 
 PROTOCOL_VERSION = 1
-"""Version written in (and required of) every datagram's ``v`` field."""
+"""Version of a plain (unauthenticated) datagram's ``v`` field. Version 2 is the same
+pose object inside an HMAC envelope (:mod:`cclik_drake.online.authentication`), with
+``"v": 2``."""
+
+POSE_VERSIONS: tuple[int, ...] = (1, 2)
+"""Versions a pose object may carry (2 only inside a verified envelope)."""
 
 MAX_DATAGRAM_BYTES = 65507
 """Largest UDP payload over IPv4 [bytes]; longer datagrams cannot exist."""
@@ -285,16 +291,15 @@ def _load_object(data: bytes | bytearray | memoryview) -> dict:
     return document
 
 
-def _check_keys(document: dict, required: Sequence[str], optional: Sequence[str]) -> None:
-    version = document.get("v")
+def _check_keys(document: dict, required: Sequence[str], optional: Sequence[str],
+                version: int = PROTOCOL_VERSION) -> None:
     if "v" not in document:
         raise MalformedDatagramError("missing field 'v' (protocol version)")
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise MalformedDatagramError(f"v must be an integer, got {version!r}")
-    if version != PROTOCOL_VERSION:
+    if isinstance(document["v"], bool) or not isinstance(document["v"], int):
+        raise MalformedDatagramError(f"v must be an integer, got {document['v']!r}")
+    if document["v"] != version:
         raise UnsupportedVersionError(
-            f"protocol version {version} unsupported; this receiver speaks "
-            f"v{PROTOCOL_VERSION}")
+            f"protocol version {document['v']} unsupported here; expected v{version}")
     missing = [k for k in required if k not in document]
     if missing:
         raise MalformedDatagramError(f"missing field(s) {missing}")
@@ -305,21 +310,33 @@ def _check_keys(document: dict, required: Sequence[str], optional: Sequence[str]
                                      f"{sorted(allowed)} (extensions start with 'x_')")
 
 
-def encode_pose(frame: PoseFrame) -> bytes:
-    """The pose datagram of ``frame`` (compact JSON, UTF-8)."""
-    document = {"v": PROTOCOL_VERSION, "seq": frame.seq, "t": frame.t, "units": frame.units,
-                "up": frame.up}
+def _pose_version(version: int) -> int:
+    if version not in POSE_VERSIONS:
+        raise ConfigError(f"pose version must be one of {POSE_VERSIONS}, got {version!r}")
+    return version
+
+
+def encode_pose(frame: PoseFrame, *, version: int = PROTOCOL_VERSION) -> bytes:
+    """The pose object of ``frame`` (compact JSON, UTF-8) with ``"v": version``.
+
+    Version 1 is a complete datagram; a version-2 object must be sealed
+    (:func:`cclik_drake.online.authentication.seal`).
+    """
+    document = {"v": _pose_version(version), "seq": frame.seq, "t": frame.t,
+                "units": frame.units, "up": frame.up}
     if frame.rig is not None:
         document["rig"] = frame.rig
     document["joints"] = {name: list(p) for name, p in frame.joints.items()}
     return json.dumps(document, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
-def parse_pose(data: bytes | bytearray | memoryview) -> PoseFrame:
+def parse_pose(data: bytes | bytearray | memoryview, *,
+               version: int = PROTOCOL_VERSION) -> PoseFrame:
     """Parse a pose datagram.
 
     Args:
-        data: The UDP payload.
+        data: The UDP payload (v1), or the body of a verified v2 envelope.
+        version: The ``v`` it must carry (2 for an envelope's body).
 
     Returns:
         The frame (positions still in the datagram's units and up convention; see
@@ -327,10 +344,10 @@ def parse_pose(data: bytes | bytearray | memoryview) -> PoseFrame:
 
     Raises:
         MalformedDatagramError: The datagram violates the protocol (the message says how).
-        UnsupportedVersionError: Its version is not :data:`PROTOCOL_VERSION`.
+        UnsupportedVersionError: Its version is not ``version``.
     """
     document = _load_object(data)
-    _check_keys(document, _POSE_REQUIRED, _POSE_OPTIONAL)
+    _check_keys(document, _POSE_REQUIRED, _POSE_OPTIONAL, _pose_version(version))
     if not isinstance(document["joints"], dict):
         raise MalformedDatagramError("joints must be an object {name: [x, y, z]}")
     for key in ("units", "up"):

@@ -15,10 +15,13 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.online.protocol import MAX_DATAGRAM_BYTES, PoseFrame, encode_pose
+
+if TYPE_CHECKING:
+    from cclik_drake.online.authentication import ReceivePolicy
 
 __all__ = [
     "DatagramQueue",
@@ -162,19 +165,24 @@ class UdpReceiver:
 
     The thread blocks in ``recvfrom`` with a short timeout so that :meth:`stop` returns
     within about ``poll_interval``. Use as a context manager or call :meth:`start` /
-    :meth:`stop`.
+    :meth:`stop`. With a ``policy``, each datagram is screened here, in the receiver
+    thread: what it drops (wrong source, no valid HMAC, replay) never reaches the queue,
+    and is counted in ``policy.counts``.
 
     Args:
         endpoint: Where to bind (port 0: the OS picks one, see :attr:`bound`).
         queue: Where datagrams go.
         poll_interval: Socket timeout of the receive loop [s].
         receive_buffer_bytes: ``SO_RCVBUF`` request [bytes] (absorbs bursts).
+        policy: Source / authentication filter (None: everything is queued).
     """
 
     def __init__(self, endpoint: Endpoint, queue: DatagramQueue, *,
-                 poll_interval: float = 0.05, receive_buffer_bytes: int = 1 << 20) -> None:
+                 poll_interval: float = 0.05, receive_buffer_bytes: int = 1 << 20,
+                 policy: ReceivePolicy | None = None) -> None:
         self._endpoint = endpoint
         self._queue = queue
+        self._policy = policy
         self._poll_interval = float(poll_interval)
         self._buffer = int(receive_buffer_bytes)
         self._socket: socket.socket | None = None
@@ -220,7 +228,7 @@ class UdpReceiver:
         assert sock is not None
         while not self._stop.is_set():
             try:
-                payload, _ = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
+                payload, source = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)
             except TimeoutError:
                 continue
             except OSError:
@@ -229,8 +237,13 @@ class UdpReceiver:
                 self.errors += 1
                 time.sleep(self._poll_interval)  # e.g. ICMP errors; do not spin
                 continue
-            self._queue.put(ReceivedDatagram(payload, wall_clock()))
+            arrival = wall_clock()
             self.received += 1
+            if self._policy is not None:
+                payload = self._policy.screen(payload, str(source[0]))
+                if payload is None:
+                    continue
+            self._queue.put(ReceivedDatagram(payload, arrival))
 
     def stop(self, timeout: float = 2.0) -> None:
         """Stop the thread (waits at most ``timeout`` [s]) and close the socket."""
