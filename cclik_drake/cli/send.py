@@ -52,6 +52,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                              "until Ctrl-C)")
     parser.add_argument("--character", default=None, metavar="FILE",
                         help="DeepMimic character file (default: next to the clip)")
+    parser.add_argument("--key-file", default=None, metavar="PATH",
+                        help="shared key of the receiver (hex, >= 16 bytes): send "
+                             "HMAC-SHA256-authenticated v2 datagrams")
     parser.add_argument("--start-delay", type=float, default=0.0, metavar="SECONDS",
                         help="wait this long before the first frame [s]")
     faults = parser.add_argument_group(
@@ -77,6 +80,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``send``; returns 0 at the end of the clip, after --duration or Ctrl-C."""
+    from cclik_drake.online.authentication import ENVELOPE_VERSION, SealingSink, load_key
+    from cclik_drake.online.protocol import PROTOCOL_VERSION
     from cclik_drake.online.sender import FaultInjection, play_clip
     from cclik_drake.online.transport import UdpSender, parse_endpoint
     from cclik_drake.runner import load_motion_clip
@@ -87,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate must be > 0 Hz, got {args.rate}")
     endpoint = parse_endpoint(args.to)
+    key = load_key(args.key_file) if args.key_file else None
     clip = load_motion_clip(Scenario(motion=args.clip, character=args.character or ""))
     faults = FaultInjection(drop_probability=args.drop, duplicate_probability=args.duplicate,
                             reorder_probability=args.reorder,
@@ -102,12 +108,15 @@ def run(args: argparse.Namespace) -> int:
     length = "forever" if args.loop and args.duration is None else (
         f"{args.duration:g} s" if args.duration else f"{clip.duration:g} s")
     print(f"cclik-drake send: {clip.source} ({clip.rig}) to udp://{endpoint} at {rate:g} Hz, "
-          f"{length}{' looping' if args.loop else ''} | Ctrl-C stops", flush=True)
+          f"{length}{' looping' if args.loop else ''}"
+          f"{', v2 HMAC-SHA256' if key else ''} | Ctrl-C stops", flush=True)
     try:
-        with UdpSender(endpoint) as sink:
+        with UdpSender(endpoint) as udp:
+            sink = SealingSink(udp, key) if key is not None else udp
             report = play_clip(clip, sink, rate=args.rate, loop=args.loop,
                                duration=args.duration, faults=faults, up=args.up,
-                               stop_event=stop, start_delay=args.start_delay)
+                               stop_event=stop, start_delay=args.start_delay,
+                               version=ENVELOPE_VERSION if key else PROTOCOL_VERSION)
     finally:
         for signum, handler in handlers.items():
             signal.signal(signum, handler)

@@ -31,7 +31,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     "drops, latency, minimum distance) goes to stderr.")
     parser.add_argument("--listen", default=None, metavar="HOST:PORT",
                         help="where to receive pose datagrams (default 127.0.0.1:9870; "
-                             "port 0 picks a free port, printed at start)")
+                             "port 0 picks a free port, printed at start); an address "
+                             "other than loopback needs --allow and/or --key-file")
+    parser.add_argument("--allow", action="append", default=None, metavar="HOST[/PREFIX]",
+                        help="accept pose datagrams only from this source address or "
+                             "network (repeatable); others are dropped and counted")
+    parser.add_argument("--key-file", default=None, metavar="PATH",
+                        help="shared key (hex, >= 16 bytes, e.g. `openssl rand -hex 32`): "
+                             "accept only HMAC-SHA256-authenticated v2 datagrams")
+    parser.add_argument("--max-clock-skew", type=float, default=None, metavar="SECONDS",
+                        help="with --key-file, drop datagrams stamped further than this "
+                             "from the local clock (default 60; 0: no check)")
     parser.add_argument("--send", default=None, metavar="HOST:PORT",
                         help="where to send joint-command datagrams (default: not sent)")
     # The live diagram runs ConstrainedClik itself: the core methods only, no drake_diffik.
@@ -79,6 +89,12 @@ def _config_from_args(args: argparse.Namespace):
         config.listen = args.listen
     if args.send is not None:
         config.send = args.send
+    if args.allow is not None:
+        config.allow = list(args.allow)
+    if args.key_file is not None:
+        config.key_file = args.key_file
+    if args.max_clock_skew is not None:
+        config.max_clock_skew = args.max_clock_skew
     apply_controller_options(args, config.scenario.clik)
     if args.timeout is not None:
         config.reference.silence_timeout = args.timeout
@@ -94,6 +110,13 @@ def _config_from_args(args: argparse.Namespace):
         raise ConfigError(f"--duration must be > 0 seconds, got {args.duration}")
     config.validate()
     return config
+
+
+def _blocked_text(blocked: dict | None) -> str:
+    if blocked is None:
+        return ""
+    return (f"; blocked: {blocked['refused']} from other sources, {blocked['unauthenticated']} "
+            f"unauthenticated, {blocked['replayed']} replayed, {blocked['stale']} stale")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,13 +144,18 @@ def run(args: argparse.Namespace) -> int:
 
     clik = config.scenario.clik
     sending = f"commands to {config.send}" if config.send else "commands not sent (no --send)"
+    guard = []
+    if config.allow:
+        guard.append("from " + ", ".join(config.allow))
+    guard.append("v2 HMAC only" if config.key_file else "v1, unauthenticated")
 
     def on_ready(endpoint) -> None:
         # Everything is built: keep the garbage collector away from the long-lived
         # objects so its pauses do not eat into the controller period.
         gc.collect()
         gc.freeze()
-        print(f"cclik-drake stream: listening on udp://{endpoint} | {clik.method.name}, "
+        print(f"cclik-drake stream: listening on udp://{endpoint} ({'; '.join(guard)}) | "
+              f"{clik.method.name}, "
               f"{len(clik.resolved_task_names())} tasks, {clik.rate:g} Hz | {sending} | "
               "Ctrl-C stops", file=sys.stderr, flush=True)
 
@@ -159,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
           f"accepted (late {int(frames['late'])}, duplicate {int(frames['duplicate'])}, "
           f"malformed {int(frames['malformed'])}, lost {int(frames['lost'])}), latency "
           f"median {median} ms p99 {p99} ms, real-time factor "
-          f"{report['realtime_factor']:.3f}", flush=True)
+          f"{report['realtime_factor']:.3f}{_blocked_text(report['blocked'])}", flush=True)
     if args.summary:
         from cclik_drake.atomic_io import atomic_write_text
 

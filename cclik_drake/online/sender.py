@@ -168,16 +168,16 @@ def clip_frames(clip: MotionClip, *, rate: float | None = None, loop: bool = Fal
         k += 1
 
 
-def _garbage(rng: random.Random, frame: PoseFrame) -> bytes:
+def _garbage(rng: random.Random, frame: PoseFrame, version: int) -> bytes:
     """A datagram that a strict receiver must reject."""
-    good = encode_pose(frame)
+    good = encode_pose(frame, version=version)
     choice = rng.randrange(6)
     if choice == 0:
         return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
     if choice == 1:
         return good[: rng.randrange(1, len(good))]
     if choice == 2:
-        return good.replace(f'"v":{PROTOCOL_VERSION}'.encode(), b'"v":99', 1)
+        return good.replace(f'"v":{version}'.encode(), b'"v":99', 1)
     if choice == 3:
         return b'{"v":1,"seq":1,"t":NaN,"units":"m","up":"z","joints":{"a":[0,0,0]}}'
     if choice == 4:
@@ -186,11 +186,14 @@ def _garbage(rng: random.Random, frame: PoseFrame) -> bytes:
 
 
 def schedule_datagrams(frames: Iterator[PoseFrame] | Sequence[PoseFrame],
-                       faults: FaultInjection | None = None) -> Iterator[ScheduledDatagram]:
+                       faults: FaultInjection | None = None, *,
+                       version: int = PROTOCOL_VERSION) -> Iterator[ScheduledDatagram]:
     """The datagrams to send for ``frames``, with faults injected, in send order.
 
     Each frame is due at its own timestamp ``t``. Faults are drawn per frame from a
-    generator seeded with ``faults.seed`` (reproducible).
+    generator seeded with ``faults.seed`` (reproducible). With ``version`` 2 the
+    payloads are pose objects to be sealed by the sink
+    (:class:`~cclik_drake.online.authentication.SealingSink`).
 
     Raises:
         ConfigError: Invalid faults.
@@ -198,11 +201,15 @@ def schedule_datagrams(frames: Iterator[PoseFrame] | Sequence[PoseFrame],
     faults = faults or FaultInjection()
     faults.validate()
     rng = random.Random(faults.seed)
+
+    def encode(frame: PoseFrame) -> bytes:
+        return encode_pose(frame, version=version)
+
     held: PoseFrame | None = None  # a frame waiting to be sent after its successor
     for frame in frames:
         if faults.silent_at(frame.t):
             if held is not None:  # the held frame goes out late, at the silence start
-                yield ScheduledDatagram(frame.t, encode_pose(held), "reordered", held.seq,
+                yield ScheduledDatagram(frame.t, encode(held), "reordered", held.seq,
                                         held.t)
                 held = None
             yield ScheduledDatagram(frame.t, b"", "silenced", frame.seq, frame.t)
@@ -213,20 +220,21 @@ def schedule_datagrams(frames: Iterator[PoseFrame] | Sequence[PoseFrame],
         if held is None and rng.random() < faults.reorder_probability:
             held = frame
             continue
-        payload = encode_pose(frame)
+        payload = encode(frame)
         yield ScheduledDatagram(frame.t, payload, "frame", frame.seq, frame.t)
         if held is not None:
-            yield ScheduledDatagram(frame.t + _REORDER_DELAY, encode_pose(held), "reordered",
+            yield ScheduledDatagram(frame.t + _REORDER_DELAY, encode(held), "reordered",
                                     held.seq, held.t)
             held = None
         if rng.random() < faults.duplicate_probability:
             yield ScheduledDatagram(frame.t + _REORDER_DELAY, payload, "duplicate",
                                     frame.seq, frame.t)
         if rng.random() < faults.garbage_probability:
-            yield ScheduledDatagram(frame.t + _REORDER_DELAY, _garbage(rng, frame), "garbage",
+            yield ScheduledDatagram(frame.t + _REORDER_DELAY, _garbage(rng, frame, version),
+                                    "garbage",
                                     -1, math.nan)
     if held is not None:
-        yield ScheduledDatagram(held.t + _REORDER_DELAY, encode_pose(held), "reordered",
+        yield ScheduledDatagram(held.t + _REORDER_DELAY, encode(held), "reordered",
                                 held.seq, held.t)
 
 
@@ -283,8 +291,10 @@ def play_clip(clip: MotionClip, sink: DatagramSink, *, rate: float | None = None
               loop: bool = False, duration: float | None = None,
               faults: FaultInjection | None = None, up: str = "z",
               stop_event: threading.Event | None = None,
-              start_delay: float = 0.0) -> SendReport:
+              start_delay: float = 0.0, version: int = PROTOCOL_VERSION) -> SendReport:
     """Stream ``clip`` to ``sink`` in real time (see :func:`clip_frames` for the options).
+
+    ``version`` 2 needs a sealing sink (see :func:`schedule_datagrams`).
 
     Raises:
         ConfigError: ``loop`` without ``duration`` and without ``stop_event`` (it would
@@ -293,7 +303,7 @@ def play_clip(clip: MotionClip, sink: DatagramSink, *, rate: float | None = None
     if loop and duration is None and stop_event is None:
         raise ConfigError("loop needs a duration or a stop event")
     frames = clip_frames(clip, rate=rate, loop=loop, duration=duration, up=up)
-    report = send_schedule(schedule_datagrams(frames, faults), sink, stop_event=stop_event,
-                           start_delay=start_delay)
+    report = send_schedule(schedule_datagrams(frames, faults, version=version), sink,
+                           stop_event=stop_event, start_delay=start_delay)
     _log.info("sent %s; %d frames dropped by fault injection", report.sent, report.dropped)
     return report

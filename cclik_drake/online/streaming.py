@@ -34,6 +34,12 @@ from cclik_drake.diagram_builder import (
 )
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
+from cclik_drake.online.authentication import (
+    AllowList,
+    ReceivePolicy,
+    is_loopback,
+    load_key,
+)
 from cclik_drake.online.online_reference import (
     MODES,
     OnlineReference,
@@ -100,8 +106,18 @@ class StreamConfig:
     reference: OnlineReferenceConfig = field(default_factory=OnlineReferenceConfig)
     # Command datagrams.
     command: CommandSenderConfig = field(default_factory=CommandSenderConfig)
-    # Pose datagrams are received on this HOST:PORT (port 0: any free port).
+    # Pose datagrams are received on this HOST:PORT (port 0: any free port). A
+    # non-loopback address needs `allow` and/or `key_file` (docs/online_protocol.md).
     listen: str = DEFAULT_LISTEN
+    # Source addresses allowed to send, HOST or ADDRESS/PREFIX; empty: any source.
+    allow: list[str] = field(default_factory=list)
+    # Shared key file (hex, >= 16 bytes): only HMAC-authenticated v2 datagrams are
+    # accepted; empty: plain v1 datagrams.
+    key_file: str = ""
+    # Authenticated datagrams stamped further than this from the local clock are
+    # dropped as stale [s]; 0 disables the check (replays are then only caught while
+    # the receiver remembers the sender's session).
+    max_clock_skew: float = 60.0
     # Command datagrams are sent to this HOST:PORT; empty: not sent (only logged).
     send: str = ""
     # The reference source drains the queue this long before each controller step [s].
@@ -122,9 +138,28 @@ class StreamConfig:
                               f"controller period {period} s")
         if not math.isfinite(self.realtime_rate) or self.realtime_rate < 0:
             raise ConfigError(f"realtime_rate must be >= 0, got {self.realtime_rate}")
-        parse_endpoint(self.listen, allow_port_zero=True)
+        listen = parse_endpoint(self.listen, allow_port_zero=True)
         if self.send:
             parse_endpoint(self.send)
+        if not math.isfinite(self.max_clock_skew) or self.max_clock_skew < 0:
+            raise ConfigError(f"max_clock_skew must be >= 0 s, got {self.max_clock_skew}")
+        AllowList(self.allow)
+        if not self.allow and not self.key_file and not is_loopback(listen.host):
+            raise ConfigError(
+                f"--listen {self.listen} is not a loopback address: any host that reaches "
+                "it could move the robot; name the senders with --allow HOST[/PREFIX] "
+                "and/or authenticate them with --key-file PATH (docs/online_protocol.md)")
+
+    def receive_policy(self) -> ReceivePolicy:
+        """The receiver's filter (reads the key file).
+
+        Raises:
+            ConfigError: A bad ``allow`` entry.
+            InputFileError: The key file is unreadable, not hex, or too short.
+        """
+        return ReceivePolicy(allow=AllowList(self.allow) if self.allow else None,
+                             key=load_key(self.key_file) if self.key_file else None,
+                             max_clock_skew=self.max_clock_skew)
 
 
 class StreamingDiagram(NamedTuple):
@@ -296,6 +331,9 @@ class StreamStatus:
         realtime_factor: Controller time / wall time since the start [-].
         step_time_ms: Median controller update time over recent steps [ms].
         step_budget_ms: The controller period [ms].
+        blocked: Datagrams dropped by the receive policy, per
+            :data:`~cclik_drake.online.authentication.BLOCKED_FIELDS` entry (None: no
+            policy, e.g. loopback without ``allow`` or key).
     """
 
     sim_time: float
@@ -312,6 +350,7 @@ class StreamStatus:
     realtime_factor: float
     step_time_ms: float
     step_budget_ms: float
+    blocked: dict[str, int] | None = None
 
     @property
     def drops(self) -> int:
@@ -355,6 +394,7 @@ class StreamSummary(NamedTuple):
                              "max": pct(self.step_times_s, 100),
                              "budget": s.step_budget_ms},
             "lowest_min_distance_mm": s.lowest_distance_mm, "final_mode": s.mode,
+            "blocked": dict(s.blocked) if s.blocked is not None else None,
         }
 
 
@@ -371,8 +411,9 @@ class _StatusProbe:
     """Reads a StreamStatus out of a running simulation (main thread only)."""
 
     def __init__(self, handles: StreamingDiagram, simulator: Simulator, queue: DatagramQueue,
-                 start_wall: float) -> None:
+                 start_wall: float, policy: ReceivePolicy | None = None) -> None:
         self._handles = handles
+        self._policy = policy
         self._simulator = simulator
         self._queue = queue
         self._start = start_wall
@@ -404,7 +445,9 @@ class _StatusProbe:
             mode=MODES[int(stats["mode"])],
             realtime_factor=sim_time / wall if wall > 0 else math.nan,
             step_time_ms=float(np.median(steps) * 1e3) if steps.size else math.nan,
-            step_budget_ms=h.clik.period * 1e3)
+            step_budget_ms=h.clik.period * 1e3,
+            blocked=(dict(self._policy.counts) if self._policy is not None
+                     and self._policy.active else None))
 
 
 def format_status(status: StreamStatus) -> str:
@@ -414,10 +457,15 @@ def format_status(status: StreamStatus) -> str:
     def ms(x: float) -> str:
         return "-" if not math.isfinite(x) else f"{x:.1f}"
 
+    blocked = ""
+    if status.blocked is not None:
+        b = status.blocked
+        blocked = (f"| blocked src {b['refused']} auth {b['unauthenticated']} "
+                   f"replay {b['replayed']} stale {b['stale']} ")
     return (f"t {status.sim_time:7.1f} s | in {status.input_rate_hz:5.1f} Hz "
             f"({int(s['accepted'])} ok) | drops {status.drops} "
             f"dup {int(s['duplicate'])} bad {int(s['malformed'])} "
-            f"miss {int(s['missing_joint'])} | latency {ms(status.latency_median_ms)} ms "
+            f"miss {int(s['missing_joint'])} {blocked}| latency {ms(status.latency_median_ms)} ms "
             f"(p99 {ms(status.latency_p99_ms)}) | min dist {ms(status.min_distance_mm)} mm | "
             f"{status.mode} | rtf {status.realtime_factor:.2f} | "
             f"step {ms(status.step_time_ms)}/{status.step_budget_ms:.1f} ms")
@@ -453,6 +501,7 @@ def stream(config: StreamConfig, *, meshcat: Meshcat | None = None,
         raise ConfigError(f"duration must be > 0 [s], got {duration}")
     stop_event = stop_event or threading.Event()
     own_queue = queue is None
+    policy = config.receive_policy() if own_queue else None
     queue = queue if queue is not None else DatagramQueue()
     udp_sender = None
     if sink is None and config.send:
@@ -470,7 +519,8 @@ def stream(config: StreamConfig, *, meshcat: Meshcat | None = None,
                                handles.servo_robot.q_neutral)
         simulator.set_target_realtime_rate(config.realtime_rate)
         if own_queue:
-            receiver = UdpReceiver(parse_endpoint(config.listen, allow_port_zero=True), queue)
+            receiver = UdpReceiver(parse_endpoint(config.listen, allow_port_zero=True), queue,
+                                   policy=policy)
             receiver.start()
             bound = receiver.bound
         else:
@@ -479,7 +529,7 @@ def stream(config: StreamConfig, *, meshcat: Meshcat | None = None,
             queue.drain()  # nothing received before the controller runs counts
         simulator.Initialize()
         start = wall_clock()
-        probe = _StatusProbe(handles, simulator, queue, start)
+        probe = _StatusProbe(handles, simulator, queue, start, policy)
         if on_ready is not None:
             on_ready(bound)
         chunk = 0.02  # [s] of controller time between checks of the stop event
