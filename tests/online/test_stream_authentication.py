@@ -133,3 +133,24 @@ def test_dropped_datagrams_never_reach_the_controller_and_are_counted(tmp_path):
     assert all(m.mode == "waiting" and m.t_frame is None for m in before)
     assert any(m.t_frame is not None and m.mode in ("resuming", "tracking") for m in after)
 
+
+
+def test_send_key_file_sends_v2_datagrams_the_receiver_accepts(tmp_path, capsys):
+    from cclik_drake.online.authentication import ReceivePolicy, load_key
+    from cclik_drake.online.protocol import PoseFrame
+    from cclik_drake.online.transport import DatagramQueue, Endpoint, UdpReceiver
+
+    key_path = _key_file(tmp_path / "lab.key")
+    policy = ReceivePolicy(key=load_key(key_path))
+    queue = DatagramQueue()
+    with UdpReceiver(Endpoint("127.0.0.1", 0), queue, policy=policy) as receiver:
+        code = main(["send", "default", "--to", str(receiver.bound), "--rate", "50",
+                     "--duration", "0.3", "--key-file", str(key_path)])
+        deadline = time.monotonic() + 2.0
+        while len(queue) < 16 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert code == 0 and "v2 HMAC-SHA256" in capsys.readouterr().out
+    frames = [item.payload for item in queue.drain()]
+    assert all(isinstance(f, PoseFrame) for f in frames)
+    assert [f.seq for f in frames] == list(range(16))
+    assert policy.counts == {"refused": 0, "unauthenticated": 0, "replayed": 0, "stale": 0}
