@@ -12,11 +12,16 @@ runs on SwiftShader, so no GPU or display is needed. The scene counts as loaded 
   when part of the recording would silently not play), and
 * a screenshot differs from a screenshot of an *empty* Meshcat scene (same viewer,
   same camera) in a robot-sized region, and shows the robot's white body.
+
+The view (issue 13): the robot, framed from a three-quarter front view, fills most of
+the picture's height around its middle, and still does after it has travelled 1.5 m
+(the camera follows it; without the follow script the same page loses it).
 """
 
 from __future__ import annotations
 
 import base64
+import math
 import re
 import shutil
 import subprocess
@@ -26,7 +31,15 @@ import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
 
-from cclik_drake.replay import finish_recording, save_html_replay, start_recording
+from cclik_drake.exceptions import ConfigError
+from cclik_drake.replay import (
+    CameraView,
+    finish_recording,
+    frame_box,
+    robot_camera_view,
+    save_html_replay,
+    start_recording,
+)
 from cclik_drake.runner import run_scenario
 from cclik_drake.scenario import Scenario
 
@@ -74,23 +87,77 @@ def _console_errors(stderr: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def replay(tmp_path_factory) -> Path:
+def recorded(tmp_path_factory) -> tuple[Path, CameraView]:
     """A recorded 0.6 s run of the default scenario, saved as an HTML replay."""
     meshcat = Meshcat()
     scenario = Scenario(duration=0.6)
     scenario.visualization.meshcat = True
     scenario.reference.settle_time = 0.2
-    run_scenario(scenario, meshcat=meshcat,
-                 on_simulator=lambda simulator, handles: start_recording(handles, meshcat))
+    result = run_scenario(scenario, meshcat=meshcat, on_simulator=lambda simulator,
+                          handles: start_recording(handles, meshcat))
     finish_recording(meshcat)
-    return save_html_replay(meshcat, tmp_path_factory.mktemp("replay") / "replay.html")
+    view = robot_camera_view(result.record.q)
+    path = save_html_replay(meshcat, tmp_path_factory.mktemp("replay") / "replay.html",
+                            view=view)
+    return path, view
 
 
 @pytest.fixture(scope="module")
-def empty_scene(tmp_path_factory) -> Path:
-    """The same viewer with nothing added: the background the robot is compared with."""
+def replay(recorded) -> Path:
+    return recorded[0]
+
+
+@pytest.fixture(scope="module")
+def empty_scene(recorded, tmp_path_factory) -> Path:
+    """The same viewer and camera with nothing added: the background of the robot."""
     return save_html_replay(Meshcat(), tmp_path_factory.mktemp("empty") / "empty.html",
-                            publish_recording=False)
+                            publish_recording=False, view=recorded[1])
+
+
+@pytest.fixture(scope="module")
+def travelling(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """The robot walking 1.5 m forward in 1 s, played once: (replay, same page without
+    the follow script, empty scene with the same camera)."""
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+    from pydrake.systems.framework import DiagramBuilder
+
+    from cclik_drake.model import add_robot_model
+
+    meshcat = Meshcat()
+    builder = DiagramBuilder()
+    robot = add_robot_model(builder)
+    visualizer = MeshcatVisualizer.AddToBuilder(
+        builder, robot.scene_graph, meshcat,
+        MeshcatVisualizerParams(role=Role.kIllustration, prefix="illustration"))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = robot.plant.GetMyMutableContextFromRoot(context)
+    x = robot.position_index("torso_x")
+    recording = visualizer.StartRecording()
+    recording.set_loop_mode(recording.LoopMode.kLoopOnce)
+    recording.set_clamp_when_finished(True)
+    trajectory = []
+    for k, forward in enumerate(np.linspace(0.0, 1.5, 31)):
+        q = np.array(robot.q_neutral)
+        q[x] = forward
+        trajectory.append(q)
+        context.SetTime(k / 30)
+        robot.plant.SetPositions(plant_context, robot.model_instance, q)
+        visualizer.ForcedPublish(visualizer.GetMyContextFromRoot(context))
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+    view = robot_camera_view(np.array(trajectory))
+    folder = tmp_path_factory.mktemp("travelling")
+    page = save_html_replay(meshcat, folder / "walk.html", publish_recording=False,
+                            view=view)
+    html = page.read_text()
+    start = html.index("// cclik-drake: keep the camera on the robot")
+    end = html.index("})();", start) + len("})();")
+    fixed = folder / "walk_fixed_camera.html"
+    fixed.write_text(html[:start] + html[end:])
+    empty = save_html_replay(Meshcat(), folder / "empty.html", publish_recording=False,
+                             view=view)
+    return page, fixed, empty
 
 
 def _payloads(html: str) -> list[bytes]:
@@ -98,7 +165,55 @@ def _payloads(html: str) -> list[bytes]:
             re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
 
 
-def test_replay_is_self_contained_with_animation(replay):
+def test_frame_box_fits_every_corner_tightly():
+    lower, upper = np.array([-0.2, -0.3, 0.0]), np.array([0.3, 0.3, 1.6])
+    forward = np.array([np.cos(0.7), np.sin(0.7), 0.0])
+    camera, target = frame_box(lower, upper, forward, azimuth_deg=35, elevation_deg=15,
+                               fill=0.8)
+    np.testing.assert_allclose(target, 0.5 * (lower + upper))
+    # An independent pinhole projection: camera looking at the target, z up.
+    look = (target - camera) / np.linalg.norm(target - camera)
+    side = np.cross(look, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(side, look)
+    corners = np.array([[a, b, c] for a in (lower[0], upper[0]) for b in (lower[1], upper[1])
+                        for c in (lower[2], upper[2])]) - camera
+    depth = corners @ look
+    tan_half = np.tan(np.radians(75.0) / 2)
+    usage = np.maximum(np.abs(corners @ up), np.abs(corners @ side)) / (depth * tan_half)
+    assert np.all(depth > 0) and usage.max() == pytest.approx(0.8, abs=1e-9)
+    # Three-quarter front: in front of the robot, 35 degrees to its left, 15 above.
+    horizontal = (camera - target)[:2] / np.linalg.norm((camera - target)[:2])
+    cross = forward[0] * horizontal[1] - forward[1] * horizontal[0]
+    assert np.degrees(np.arctan2(cross, forward[:2] @ horizontal)) == pytest.approx(35.0)
+    back = (camera - target) / np.linalg.norm(camera - target)
+    assert np.degrees(np.arcsin(back[2])) == pytest.approx(15.0)
+
+
+def test_robot_camera_view_follows_the_waist_whatever_the_travel():
+    from cclik_drake.model import load_robot_model
+
+    _, robot = load_robot_model()
+    q = np.tile(robot.q_neutral, (20, 1))
+    still = robot_camera_view(q)
+    q[:, robot.position_index("torso_x")] = np.linspace(0.0, 8.0, 20)  # far beyond a room
+    q[:, robot.position_index("torso_y")] = 1.0
+    walking = robot_camera_view(q)
+    offset = np.array([0.0, 1.0, 0.0])  # where q[0] stands
+    np.testing.assert_allclose(walking.camera, still.camera + offset, atol=1e-9)
+    np.testing.assert_allclose(walking.target, still.target + offset, atol=1e-9)
+    np.testing.assert_allclose(walking.follow_start, still.follow_start + offset, atol=1e-9)
+    assert walking.follow_path == "/drake/illustration/asimo/torso"
+    # In front of the robot (it faces +x), looking at about waist height, ~1-3 m away.
+    assert still.camera[0] - still.target[0] > 0.5
+    assert 0.4 < still.target[2] < 1.0
+    assert 1.0 < np.linalg.norm(still.camera - still.target) < 3.0
+    with pytest.raises(ConfigError, match="shape"):
+        robot_camera_view(np.zeros((3, 5)))
+
+
+def test_replay_is_self_contained_with_animation(recorded):
+    replay, view = recorded
     html = replay.read_text()
     assert html.lstrip().lower().startswith("<!doctype html>")
     assert not re.search(r"<script[^>]+src=[\"']?https?:", html), "loads a remote script"
@@ -109,6 +224,8 @@ def test_replay_is_self_contained_with_animation(replay):
     animation = next(p for p in payloads if b"set_animation" in p)
     assert b"/illustration/" in animation and b"/overlay/achieved/" in animation
     assert b"/overlay/closest_pair/scaled/level_" in animation
+    assert view.follow_path.encode() in animation  # the body the camera follows
+    assert "camera follows the robot" in html
 
 
 def test_save_html_replay_is_atomic(tmp_path):
@@ -147,18 +264,36 @@ def test_replay_dom_has_meshcat_canvas(chromium, replay, tmp_path):
     assert _console_errors(stderr) == []
 
 
-def test_replay_screenshot_shows_robot(chromium, replay, empty_scene, tmp_path):
+def _screenshots(chromium, pages: dict[str, Path], tmp_path) -> dict[str, np.ndarray]:
     from matplotlib.image import imread
 
     shots = {}
-    for name, page in (("replay", replay), ("empty", empty_scene)):
+    for name, page in pages.items():
         png = tmp_path / f"{name}.png"
         _, stderr = _run_chromium(chromium, page, tmp_path / f"profile_{name}",
                                   f"--screenshot={png}")
         assert png.is_file(), f"no screenshot: {stderr[-2000:]}"
         assert _console_errors(stderr) == []
-        # Drop the alpha channel and the "Open Controls" bar at the top.
-        shots[name] = imread(png)[30:, :, :3]
+        # Drop the alpha channel, the "Open Controls" bar at the top and the follow note
+        # at the bottom.
+        shots[name] = imread(png)[30:-30, :, :3]
+    return shots
+
+
+def _robot_box(shot: np.ndarray, empty: np.ndarray) -> tuple[float, float, float]:
+    """(fraction of pixels, height fraction, centre column fraction) of what differs
+    from the empty scene."""
+    changed = np.abs(shot - empty).sum(axis=-1) > 0.15
+    if not changed.any():
+        return 0.0, 0.0, math.nan
+    rows, cols = np.nonzero(changed)
+    height, width = changed.shape
+    return (float(changed.mean()), (rows.max() - rows.min()) / height,
+            0.5 * (cols.min() + cols.max()) / width)
+
+
+def test_replay_screenshot_shows_robot(chromium, replay, empty_scene, tmp_path):
+    shots = _screenshots(chromium, {"replay": replay, "empty": empty_scene}, tmp_path)
     replay_px, empty_px = shots["replay"], shots["empty"]
     assert replay_px.shape == empty_px.shape
     assert replay_px.std() > 0.01, "blank screenshot: the WebGL scene did not render"
@@ -169,6 +304,23 @@ def test_replay_screenshot_shows_robot(chromium, replay, empty_scene, tmp_path):
     # A standing robot: taller than wide, around the middle of the view.
     assert rows.max() - rows.min() > 0.15 * height
     assert abs(0.5 * (cols.min() + cols.max()) - 0.5 * width) < 0.25 * width
+    # Framed (issue 13): it fills most of the height and a fair part of the picture.
+    fraction, tall, centre = _robot_box(replay_px, empty_px)
+    assert tall > 0.5, f"the robot spans only {tall:.0%} of the picture height"
+    assert abs(centre - 0.5) < 0.15 and fraction > 0.05
     white = replay_px.min(axis=-1) > 0.9  # the body's diffuse colour is 0.95 grey
     background_white = empty_px.min(axis=-1) > 0.9
     assert white.sum() - background_white.sum() > 100, "the white body is not visible"
+
+
+def test_replay_camera_follows_a_travelling_robot(chromium, travelling, tmp_path):
+    page, fixed, empty = travelling
+    shots = _screenshots(chromium, {"walk": page, "fixed": fixed, "empty": empty}, tmp_path)
+    # The one-second walk is over (played once, clamped): the robot stands 1.5 m ahead.
+    fraction, tall, centre = _robot_box(shots["walk"], shots["empty"])
+    assert tall > 0.5 and abs(centre - 0.5) < 0.15 and fraction > 0.05, \
+        (fraction, tall, centre)
+    # Control: with the camera left where it started, the robot is no longer framed.
+    fraction, tall, centre = _robot_box(shots["fixed"], shots["empty"])
+    assert not (tall > 0.5 and abs(centre - 0.5) < 0.15 and tall < 0.95), \
+        (fraction, tall, centre)
