@@ -36,6 +36,18 @@ def test_demo_writes_runs_plots_and_replay(tmp_path, capsys):
     html = (out / "replay.html").read_text()
     assert html.lstrip().lower().startswith("<!doctype html>")
     assert "set_animation" in html or "base64" in html
+    # Opens on the robot (issue 13): a camera target is exported, and the follow script
+    # names a body the animation moves.
+    import base64
+    import json
+    import re
+
+    payloads = [base64.b64decode(c) for c in re.findall(
+        r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+    assert any(b"set_target" in p for p in payloads)
+    follow = json.loads(re.search(r"const follow = (\{.*?\});", html).group(1))
+    animation = next(p for p in payloads if b"set_animation" in p)
+    assert ("/" + "/".join(follow["path"])).encode() in animation
 
 
 def test_demo_without_meshcat_or_servo(tmp_path, capsys):

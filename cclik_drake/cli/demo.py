@@ -110,7 +110,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         from pydrake.geometry import Meshcat
 
-        from cclik_drake.replay import finish_recording, start_recording
+        from cclik_drake.replay import (
+            finish_recording,
+            robot_camera_view,
+            set_camera_view,
+            start_recording,
+        )
 
         meshcat = Meshcat()
         scenario.visualization.meshcat = True
@@ -120,14 +125,26 @@ def run(args: argparse.Namespace) -> int:
     print(f"Running {method} on {args.motion} {servo} "
           f"({len(reference.task_names)} task descriptors)...", flush=True)
     on_simulator = None
+    model_path = resolve_model_path(scenario.model)
     if meshcat is not None:
         def on_simulator(simulator, handles):
+            # The live view opens on the robot in its initial pose (Meshcat's own
+            # default is a distant side view).
+            clik_context = handles.clik.GetMyContextFromRoot(simulator.get_context())
+            q0 = handles.clik.get_commanded_position_output_port().Eval(clik_context)
+            set_camera_view(meshcat, robot_camera_view(
+                q0, model_path=model_path, obstacles=scenario.obstacles))
             start_recording(handles, meshcat)
     result = run_scenario(scenario, meshcat=meshcat, reference=reference, progress=progress,
                           on_simulator=on_simulator)
+    record = result.record
+    view = None
     if meshcat is not None:
         finish_recording(meshcat)
-    record = result.record
+        # Frame the whole recording (the camera of the replay follows the robot).
+        view = robot_camera_view(record.q, model_path=model_path,
+                                 obstacles=scenario.obstacles)
+        set_camera_view(meshcat, view)
 
     if method == "clik":
         clik_record = record
@@ -152,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     if meshcat is not None and html is not None:
         from cclik_drake.replay import save_html_replay
 
-        written.append(save_html_replay(meshcat, html, publish_recording=False))
+        written.append(save_html_replay(meshcat, html, publish_recording=False, view=view))
     print(f"Wrote {len(written)} files:")
     for path in written:
         print(f"  {path}")
