@@ -5,6 +5,8 @@ control"; this subpackage runs it live:
 
 * :mod:`~cclik_drake.online.protocol`: the UDP/JSON wire format (``docs/online_protocol.md``).
 * :mod:`~cclik_drake.online.transport`: datagram queue, background UDP receiver, senders.
+* :mod:`~cclik_drake.online.authentication`: source allow-lists, shared keys, the v2
+  HMAC-SHA256 envelope and its replay window (``--allow``, ``--key-file``).
 * :mod:`~cclik_drake.online.online_reference`: the causal reference pipeline (filter,
   scaling, frame faults, silence -> rest -> resume), pure numpy.
 * :mod:`~cclik_drake.online.streaming`: the live diagram and its real-time loop

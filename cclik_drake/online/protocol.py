@@ -1,6 +1,8 @@
 """Wire protocol of online retargeting: JSON pose datagrams in, JSON command datagrams out.
 
 Both directions are UDP, one self-contained JSON object (UTF-8) per datagram, version 1.
+A pose datagram may instead be version 2: the same object, with ``"v": 2``, inside an
+HMAC-SHA256 envelope (:mod:`cclik_drake.online.authentication`).
 The full specification, with examples, is ``docs/online_protocol.md``; in short:
 
 **Pose datagram** (tracker -> ``cclik-drake stream``), one per captured frame::

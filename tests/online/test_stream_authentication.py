@@ -72,6 +72,13 @@ def test_unsafe_or_bad_listen_options_fail_with_one_line(argv, message, tmp_path
     assert message in err and err.strip().count("\n") == 0, err
 
 
+def test_send_with_a_bad_key_file_fails_with_one_line(tmp_path, capsys):
+    assert main(["send", "default", "--to", "127.0.0.1:9", "--key-file",
+                 str(tmp_path / "none.key")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read key file" in err and err.strip().count("\n") == 0
+
+
 def test_any_address_is_accepted_once_senders_are_named_or_keyed(tmp_path):
     for extra in ({"allow": ["192.168.10.0/24"]}, {"key_file": str(_key_file(tmp_path / "k"))}):
         config = StreamConfig(listen="0.0.0.0:9870", **extra)
