@@ -128,7 +128,18 @@ def run(args: argparse.Namespace) -> int:
     if args.meshcat:
         from pydrake.geometry import Meshcat
 
+        from cclik_drake.model import load_robot_model
+        from cclik_drake.replay import robot_camera_view, set_camera_view
+        from cclik_drake.scenario import resolve_model_path
+
         meshcat = Meshcat()
+        # Open on the robot in its neutral pose (where streaming starts), not on
+        # Meshcat's distant default view.
+        model_path = resolve_model_path(config.scenario.model)
+        _, robot = load_robot_model(model_path=model_path,
+                                    obstacles=config.scenario.obstacles)
+        set_camera_view(meshcat, robot_camera_view(robot.q_neutral, model_path=model_path,
+                                                   obstacles=config.scenario.obstacles))
         print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr, flush=True)
 
     tty = sys.stderr.isatty()

@@ -144,3 +144,16 @@ def test_interrupting_the_sender_thread_is_prompt():
         report = play_clip(default_motion_clip(), sink, loop=True, stop_event=stop)
         timer.join()
     assert report.interrupted and time.monotonic() - started < 1.0
+
+
+def test_stream_meshcat_opens_framed_on_the_robot(monkeypatch):
+    import cclik_drake.replay as replay
+
+    views = []
+    monkeypatch.setattr(replay, "set_camera_view", lambda meshcat, view: views.append(view))
+    assert main(["stream", "--listen", "127.0.0.1:0", "--meshcat", "--duration", "0.1",
+                 "--no-servo"]) == 0
+    (view,) = views
+    # Looking at the standing robot from in front of it (it faces +x), a metre or two away.
+    assert 0.4 < view.target[2] < 1.0 and abs(view.target[0]) < 0.3
+    assert view.camera[0] > 0.5 and 1.0 < np.linalg.norm(view.camera - view.target) < 3.0
