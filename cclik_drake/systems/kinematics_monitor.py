@@ -7,7 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, Diagram, LeafSystem, ValueProducer
 
 from cclik_drake.model import RobotModel
-from cclik_drake.systems.robot_kinematics import RobotKinematics
+from cclik_drake.systems.robot_kinematics import PairDistances, RobotKinematics
 
 __all__ = ["KinematicsMonitor"]
 
@@ -57,7 +57,10 @@ class KinematicsMonitor(LeafSystem):
         self._distance_cache = self.DeclareCacheEntry(
             description="pair distances at the input positions",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None), calc=self._calc_distances),
+                # A placeholder of the cached type: drake 1.58 rejects Make(None).
+                allocate=lambda: AbstractValue.Make(PairDistances.none_active(
+                    self._kin.num_pairs, n)),
+                calc=self._calc_distances),
             prerequisites_of_calc={self._context_cache.ticket()},
         )
         nt = len(self._kin.task_names)

@@ -60,6 +60,14 @@ class PairDistances(NamedTuple):
     J_b: np.ndarray
     gradient: np.ndarray
 
+    @classmethod
+    def none_active(cls, num_pairs: int, n: int) -> PairDistances:
+        """Every pair beyond range (``inf``) and none active: a placeholder value."""
+        no_rows = np.zeros((0, 3))
+        return cls(distance=np.full(num_pairs, np.inf), active=np.zeros(0, dtype=int),
+                   p_WCa=no_rows, p_WCb=no_rows.copy(), nhat_BA_W=no_rows.copy(),
+                   J_a=np.zeros((0, 3, n)), J_b=np.zeros((0, 3, n)), gradient=np.zeros((0, n)))
+
 
 class RobotKinematics:
     """Evaluates task kinematics and pair distances in a context of the robot diagram.
