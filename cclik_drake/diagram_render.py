@@ -57,7 +57,8 @@ __all__ = [
 _log = logging.getLogger(__name__)
 
 DIAGRAMS_DIR = PROJECT_ROOT / "diagrams"
-"""Folder of the shipped scenario files and their renderings."""
+"""Folder of the shipped scenario files and their renderings, in a source checkout (an
+installed package carries the scenario files only, without renderings)."""
 
 GRAPHVIZ_MAX_DEPTH = 1
 """Depth of the rendering: the top-level systems of the scenario diagram."""

@@ -1,17 +1,48 @@
-"""Where the project's files are: the bundled model and the shared motion clips."""
+"""Where the project's files are: the bundled model, the shipped scenarios, the shared clips.
+
+A wheel carries a copy of the top-level ``models/`` and ``diagrams/*.yaml`` as
+``cclik_drake/_data/`` (see ``setup.py``); a source checkout (editable install) has none
+and reads the top-level folders themselves. :data:`DATA_ROOT` is whichever applies.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-__all__ = ["DEFAULT_MODEL_PATH", "PROJECT_ROOT", "motions_dir"]
+__all__ = ["DATA_ROOT", "DEFAULT_MODEL_PATH", "MODELS_DIR", "PROJECT_ROOT", "motions_dir",
+           "resolve_data_path"]
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-"""Root of the source checkout (the package is installed in editable mode)."""
+_PACKAGE_DIR = Path(__file__).resolve().parent
 
-DEFAULT_MODEL_PATH = PROJECT_ROOT / "models" / "sdf" / "asimo.sdf"
+PROJECT_ROOT = _PACKAGE_DIR.parent
+"""Root of the source checkout (for an editable install; ``site-packages`` otherwise)."""
+
+_INSTALLED_DATA = _PACKAGE_DIR / "_data"
+
+DATA_ROOT = _INSTALLED_DATA if _INSTALLED_DATA.is_dir() else PROJECT_ROOT
+"""Folder holding ``models/`` and ``diagrams/``: the installed copy, else the checkout."""
+
+MODELS_DIR = DATA_ROOT / "models"
+"""The shipped robot models (``sdf/asimo.sdf`` and whatever else lives in ``models/``)."""
+
+DEFAULT_MODEL_PATH = MODELS_DIR / "sdf" / "asimo.sdf"
 """The ASIMO-proportioned humanoid shipped with the project."""
+
+
+def resolve_data_path(path: str | Path) -> Path:
+    """``path`` as given, or, when it is relative and absent, the shipped file of that name.
+
+    So ``models/sdf/asimo.sdf`` or ``diagrams/default.yaml`` work from any folder, with a
+    source checkout or an installed package alike; a file of that name in the working
+    folder comes first.
+    """
+    path = Path(path).expanduser()
+    if not path.is_absolute() and not path.exists():
+        candidate = DATA_ROOT / path
+        if candidate.exists():
+            return candidate
+    return path
 
 
 def motions_dir() -> Path:

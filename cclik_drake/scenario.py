@@ -13,7 +13,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.model import Obstacle
-from cclik_drake.paths import DEFAULT_MODEL_PATH, PROJECT_ROOT, motions_dir
+from cclik_drake.paths import DEFAULT_MODEL_PATH, motions_dir, resolve_data_path
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 from cclik_drake.typed_yaml import load_typed_yaml, read_yaml_mapping
 
@@ -131,12 +131,7 @@ def resolve_model_path(model: str) -> Path:
     """The model file of a scenario's ``model`` field (empty: the bundled model)."""
     if not model:
         return DEFAULT_MODEL_PATH
-    path = Path(model).expanduser()
-    if not path.is_absolute() and not path.exists():
-        candidate = PROJECT_ROOT / path
-        if candidate.exists():
-            path = candidate
-    return path
+    return resolve_data_path(model)
 
 
 def resolve_motion_path(motion: str) -> str | Path:

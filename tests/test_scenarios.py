@@ -27,10 +27,10 @@ from cclik_drake.diagram_render import (
 )
 from cclik_drake.exceptions import InputFileError
 from cclik_drake.model import load_robot_model
-from cclik_drake.paths import PROJECT_ROOT
+from cclik_drake.paths import DATA_ROOT, DEFAULT_MODEL_PATH, PROJECT_ROOT, resolve_data_path
 from cclik_drake.run_record import RunRecord
 from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
-from cclik_drake.scenario import Scenario, load_scenario, load_scenarios
+from cclik_drake.scenario import Scenario, load_scenario, load_scenarios, resolve_model_path
 
 TEST_SCENARIOS = PROJECT_ROOT / "tests" / "scenarios_test.yaml"
 PAPER = DIAGRAMS_DIR / "paper_experiments.yaml"
@@ -209,6 +209,29 @@ def test_scenario_list(capsys):
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 20 and out[0].startswith("Dance8Clik ")
     assert "method=hybrid" in out[4] and "tasks=8" in out[4]
+
+
+def test_relative_shipped_paths_resolve_from_any_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert resolve_data_path("diagrams/default.yaml") == DATA_ROOT / "diagrams/default.yaml"
+    assert resolve_model_path("models/sdf/asimo.sdf") == DEFAULT_MODEL_PATH
+    assert resolve_data_path("no/such.yaml") == Path("no/such.yaml")  # reported by its user
+    assert main(["scenario", "list", "diagrams/default.yaml"]) == 0
+    assert capsys.readouterr().out.startswith("DefaultMotion ")
+    # A file of that name in the working folder comes first.
+    (tmp_path / "diagrams").mkdir()
+    (tmp_path / "diagrams" / "default.yaml").write_text("Mine:\n  duration: 0.1\n")
+    assert resolve_data_path("diagrams/default.yaml") == Path("diagrams/default.yaml")
+    assert main(["scenario", "list", "diagrams/default.yaml"]) == 0
+    assert capsys.readouterr().out.startswith("Mine ")
+
+
+def test_render_without_a_checkout_asks_for_a_folder(tmp_path, monkeypatch, capsys):
+    # An installed package has scenario files but no diagrams/ of renderings to write to.
+    monkeypatch.setattr(diagram_render, "DIAGRAMS_DIR", tmp_path / "diagrams")
+    assert main(["scenario", "render", "--check"]) == 2
+    err = capsys.readouterr().err
+    assert "--dir" in err and len(err.strip().splitlines()) == 1
 
 
 def test_scenario_run_writes_record(tmp_path, capsys):

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cclik_drake.exceptions import ConfigError
+from cclik_drake.paths import resolve_data_path
 from cclik_drake.scenario import (
     MultipleScenariosError,
     Scenario,
@@ -101,7 +102,7 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
     """Build the scenario: the file given by --scenario (or defaults), then the flags."""
     if args.scenario:
         try:
-            scenario = load_scenario(args.scenario, args.scenario_name)
+            scenario = load_scenario(resolve_data_path(args.scenario), args.scenario_name)
         except MultipleScenariosError as exc:
             raise MultipleScenariosError(exc.path, exc.names,
                                          how="with --scenario-name NAME") from None

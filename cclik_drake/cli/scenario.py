@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from cclik_drake.exceptions import ConfigError, InputFileError
+from cclik_drake.paths import resolve_data_path
 from cclik_drake.scenario import Scenario, load_scenario, load_scenarios
 
 __all__ = ["add_parser", "run", "select_scenario"]
@@ -89,7 +90,7 @@ def select_scenario(path: str | Path, name: str | None) -> tuple[str, Scenario]:
         InputFileError: Bad file, or ``name`` is not in it (the message lists the names).
         ConfigError: No ``name`` given for a file holding several scenarios.
     """
-    path = Path(path)
+    path = resolve_data_path(path)
     if name is None and path.is_file() and _is_single_scenario(path):
         return "", load_scenario(path)
     scenarios = load_scenarios(path)
@@ -148,6 +149,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
+    args.file = resolve_data_path(args.file)
     if _is_single_scenario(args.file):
         print(f"(the whole file): {_synopsis(load_scenario(args.file))}")
         return 0
@@ -162,6 +164,9 @@ def _render(args: argparse.Namespace) -> int:
     from cclik_drake.diagram_render import DIAGRAMS_DIR, check_renderings, render_scenarios
 
     folder = args.dir if args.dir is not None else DIAGRAMS_DIR
+    if args.dir is None and not folder.is_dir():
+        raise ConfigError(f"no diagrams/ folder of a source checkout at {folder} (an "
+                          "installed package has no renderings); pass --dir DIR")
     if not folder.is_dir():
         raise ConfigError(f"scenario folder {folder} does not exist")
     if args.check:

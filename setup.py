@@ -1,0 +1,54 @@
+"""Build hook: ship the top-level data folders inside the package (all else is pyproject.toml).
+
+``models/`` (every file under it) and ``diagrams/*.yaml`` stay the source; a wheel gets a
+copy as ``cclik_drake/_data/models/...`` and ``cclik_drake/_data/diagrams/...``, which
+:mod:`cclik_drake.paths` prefers when present. An editable install gets no copy: it reads
+the checkout's folders. ``MANIFEST.in`` puts the same folders in the sdist.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+
+ROOT = Path(__file__).resolve().parent
+DATA_PACKAGE_DIR = Path("cclik_drake", "_data")
+# (folder, glob) pairs copied to DATA_PACKAGE_DIR/<folder>/...
+DATA_TREES = (("models", "**/*"), ("diagrams", "*.yaml"))
+
+
+def data_files() -> list[Path]:
+    """Files to ship, relative to the project root (hidden files and caches left out)."""
+    files = []
+    for folder, pattern in DATA_TREES:
+        for path in sorted((ROOT / folder).glob(pattern)):
+            rel = path.relative_to(ROOT)
+            if path.is_file() and not any(p.startswith(".") or p == "__pycache__"
+                                          for p in rel.parts):
+                files.append(rel)
+    return files
+
+
+class BuildPyWithData(build_py):
+    """``build_py`` that also copies :func:`data_files` into the built package."""
+
+    def run(self) -> None:
+        super().run()
+        if getattr(self, "editable_mode", False):
+            return
+        for rel in data_files():
+            target = Path(self.build_lib) / DATA_PACKAGE_DIR / rel
+            self.mkpath(str(target.parent))
+            self.copy_file(str(ROOT / rel), str(target))
+
+    def get_outputs(self, include_bytecode: bool = True) -> list[str]:
+        outputs = super().get_outputs(include_bytecode)
+        if getattr(self, "editable_mode", False):
+            return outputs
+        return outputs + [str(Path(self.build_lib) / DATA_PACKAGE_DIR / rel)
+                          for rel in data_files()]
+
+
+setup(cmdclass={"build_py": BuildPyWithData})
