@@ -19,9 +19,11 @@ from cclik_drake.diagram_builder import build_scenario_diagram
 from cclik_drake.diagram_render import (
     DIAGRAMS_DIR,
     check_renderings,
+    drake_version,
     expected_renderings,
     normalize_graphviz,
     render_scenarios,
+    rendered_drake_version,
     shipped_scenario_files,
     synthetic_reference,
 )
@@ -272,6 +274,10 @@ def test_renderings_are_current(expected):
 
     On failure run ``cclik-drake scenario render`` and commit diagrams/.
     """
+    rendered, running = rendered_drake_version(DIAGRAMS_DIR), drake_version()
+    if rendered != running:
+        pytest.skip(f"diagrams/ is rendered with drake {rendered}, this is drake {running} "
+                    f"(Drake's own systems have other ports): checked with drake {rendered}")
     report = check_renderings(DIAGRAMS_DIR, expected=expected)
     assert report.current, (f"stale {report.stale}, missing {report.missing}, orphaned "
                             f"{report.orphaned}: run `cclik-drake scenario render`")
@@ -316,6 +322,7 @@ def test_render_writes_then_check_passes(tmp_path, capsys):
     assert main(["scenario", "render", "--dir", str(folder)]) == 0
     out = capsys.readouterr().out
     assert "default__DefaultMotion.dot" in out
+    assert rendered_drake_version(folder) == drake_version() != "unknown"
     if shutil.which("dot"):
         assert (folder / "default__DefaultMotion.svg").is_file()
         assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 0
@@ -327,6 +334,12 @@ def test_render_writes_then_check_passes(tmp_path, capsys):
     assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 1
     out = capsys.readouterr().out
     assert "stale: default__DefaultMotion.dot" in out and "orphaned: default__Removed.dot" in out
+    # Renderings of another drake are named as such.
+    for path in folder.glob("*.dot"):
+        path.write_text(path.read_text().replace(f"drake {drake_version()}.", "drake 0.0.1."))
+    assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 1
+    out = capsys.readouterr().out
+    assert f"rendered with drake 0.0.1, this is drake {drake_version()}" in out
     assert main(["scenario", "render", "--dir", str(folder)]) == 0
     assert not (folder / "default__Removed.dot").exists()
     assert "// edited" not in dot.read_text()

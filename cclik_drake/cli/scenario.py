@@ -161,7 +161,13 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from cclik_drake.diagram_render import DIAGRAMS_DIR, check_renderings, render_scenarios
+    from cclik_drake.diagram_render import (
+        DIAGRAMS_DIR,
+        check_renderings,
+        drake_version,
+        render_scenarios,
+        rendered_drake_version,
+    )
 
     folder = args.dir if args.dir is not None else DIAGRAMS_DIR
     if args.dir is None and not folder.is_dir():
@@ -179,6 +185,10 @@ def _render(args: argparse.Namespace) -> int:
                   "(run `cclik-drake scenario render`):")
             for line in problems:
                 print(f"  {line}")
+            rendered, running = rendered_drake_version(folder), drake_version()
+            if rendered is not None and rendered != running:
+                print(f"(they were rendered with drake {rendered}, this is drake {running}, "
+                      "whose own systems may have other ports)")
             return 1
         print(f"all renderings in {folder} are current")
         return 0
