@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cclik_drake.core.methods import DEFAULT_METHOD
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.scenario import (
     MultipleScenariosError,
@@ -32,7 +33,7 @@ __all__ = [
 
 
 def add_controller_options(parser: argparse.ArgumentParser, *,
-                           default_method: str = "hybrid",
+                           default_method: str = DEFAULT_METHOD,
                            methods: Sequence[str] = ALL_METHOD_NAMES) -> None:
     """Register ``--method``, ``--tasks`` and ``--rate`` (all default None: not given).
 
@@ -67,7 +68,8 @@ def apply_controller_options(args: argparse.Namespace, clik: ConstrainedClikConf
         clik.rate = args.rate
 
 
-def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
+def add_run_options(parser: argparse.ArgumentParser, *,
+                    default_method: str = DEFAULT_METHOD) -> None:
     """Register the options that select model, method, task set, rate, slice and servo."""
     add_controller_options(parser, default_method=default_method)
     parser.add_argument("--start", type=float, default=None, metavar="SECONDS",

@@ -25,6 +25,7 @@ from cclik_drake.core.collision_weighting import (
     collision_weights,
     composite_weights,
 )
+from cclik_drake.core.constrained_qp import ConstrainedQpConfig, build_qp, solve_qp
 from cclik_drake.core.gradient_projection import gradient_projection_velocity
 from cclik_drake.core.joint_limit_weighting import joint_limit_gradient, joint_limit_weights
 from cclik_drake.core.pseudo_inverse import (
@@ -54,7 +55,11 @@ _logger = logging.getLogger(__name__)
 DELTA_RULES = ("gradient_change", "predicted_motion")
 """Valid ``WeightingConfig.delta_rule`` values (see the field's comment)."""
 
-METHOD_NAMES = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid")
+METHOD_NAMES = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid",
+                "constrained_qp")
+
+DEFAULT_METHOD = "constrained_qp"
+"""The method of every command and scenario that names none (``docs/constrained_qp.md``)."""
 
 
 def _require(ok: bool, what: str, value: object) -> None:
@@ -232,9 +237,10 @@ class MethodConfig:
     """Which constrained-CLIK method runs, with the parameters of every method."""
 
     # One of METHOD_NAMES: "clik" (eq 7, W = I), "weighting" (eqs 10-23 -> eq 7),
-    # "gradient_projection" (section III baseline), "virtual_surface" (eq 24, W = I) or
-    # "hybrid" (weighted J* in eq 24).
-    name: str = "hybrid"
+    # "gradient_projection" (section III baseline), "virtual_surface" (eq 24, W = I),
+    # "hybrid" (weighted J* in eq 24) or "constrained_qp" (beyond the paper: eq 7 as a
+    # QP with joint limits, speeds and eq 24's normal velocity as inequalities; default).
+    name: str = DEFAULT_METHOD
     # Damping and default gains of eqs 7-8 (all methods).
     clik: ClikConfig = field(default_factory=ClikConfig)
     # Weighting matrix W (methods "weighting" and "hybrid").
@@ -245,6 +251,8 @@ class MethodConfig:
     virtual_surface: VirtualSurfaceConfig = field(default_factory=VirtualSurfaceConfig)
     # Critical distance d_c of the hybrid method (the paper's 2.5 cm) [m].
     hybrid_critical_distance: float = 0.025
+    # The QP step (method "constrained_qp"; it uses clik.gains for K).
+    constrained_qp: ConstrainedQpConfig = field(default_factory=ConstrainedQpConfig)
 
     def validate(self) -> None:
         """Raises ConfigError naming the valid choices when a field is invalid."""
@@ -257,6 +265,7 @@ class MethodConfig:
             (self.weighting, WeightingConfig),
             (self.gradient_projection, GradientProjectionConfig),
             (self.virtual_surface, VirtualSurfaceConfig),
+            (self.constrained_qp, ConstrainedQpConfig),
         ):
             if not isinstance(sub, cls):
                 raise ConfigError(f"expected a {cls.__name__}, got {type(sub).__name__}")
@@ -304,6 +313,10 @@ class StepInput(NamedTuple):
     #: Joint speed limits, shape (n,) [rad/s or m/s] (inf = unlimited), or None (no limit);
     #: see :func:`_apply_velocity_limit`.
     qdot_max: NDArray[np.float64] | None = None
+    #: Posture the constrained_qp regularisation pulls towards, shape (n,); None: q.
+    q_nominal: NDArray[np.float64] | None = None
+    #: Joint velocity of the previous step (constrained_qp smoothing), shape (n,); None: 0.
+    qdot_prev: NDArray[np.float64] | None = None
 
 
 class StepHistory(NamedTuple):
@@ -565,8 +578,8 @@ def _apply_velocity_limit(
     preserves every pair's sign of approach) is used instead; it is also used for
     gradient projection and when the joint-space fallback was needed.
     """
-    if inp.qdot_max is None:
-        return result
+    if inp.qdot_max is None or config.name == "constrained_qp":
+        return result  # the QP's bounds hold the limit already
     qdot_max = np.asarray(inp.qdot_max, dtype=float)
     if (np.abs(result.qdot) <= qdot_max).all():
         return result
@@ -614,6 +627,19 @@ def _solve(config: MethodConfig, x: _Checked, inp: StepInput, history: StepHisto
         v = stack_task_command(x.x_dot_ref, x.error, x.gains)  # (m,)
         qdot = solve_weighted_damped(x.J, w, lam, v)
         return StepResult(qdot=qdot, w=w, history=new_history, damping=lam, **no_vs)
+    if name == "constrained_qp":
+        v = stack_task_command(x.x_dot_ref, x.error, x.gains)  # (m,)
+        problem = build_qp(
+            config.constrained_qp, J=x.J, v=v, q=x.q, q_min=x.q_min, q_max=x.q_max,
+            q_nominal=x.q if inp.q_nominal is None else np.asarray(inp.q_nominal, float),
+            qdot_prev=np.zeros(n) if inp.qdot_prev is None else np.asarray(inp.qdot_prev,
+                                                                           float),
+            qdot_max=None if inp.qdot_max is None else np.asarray(inp.qdot_max, float),
+            pair_distance=x.d, pair_gradient=x.G, dt=float(inp.dt))
+        step = solve_qp(problem)
+        return StepResult(qdot=step.qdot, w=w, history=new_history,
+                          damping=config.constrained_qp.damping,
+                          **{**no_vs, "fallback_used": step.failed})
     if name == "gradient_projection":
         gp = config.gradient_projection
         grad_total = np.zeros(n)

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cclik_drake.core.methods import DEFAULT_METHOD
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.online.protocol import CommandMessage, MalformedDatagramError, parse_command
 from cclik_drake.online.transport import Endpoint, wall_clock
@@ -216,7 +217,7 @@ def _percentiles(values: np.ndarray, scale: float = 1e3) -> dict:
             "max": float(values.max() * scale)}
 
 
-def run_bench(*, duration: float = 20.0, method: str = "hybrid", send_rate: float = 60.0,
+def run_bench(*, duration: float = 20.0, method: str = DEFAULT_METHOD, send_rate: float = 60.0,
               extra_args: Sequence[str] = (),
               command: str = "python -m cclik_drake.online.latency_bench") -> dict:
     """Run the benchmark once; returns the results as a JSON-ready dict."""
@@ -349,7 +350,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "on loopback.")
     parser.add_argument("--out", default="benchmarks", help="output folder")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds of motion")
-    parser.add_argument("--method", default="hybrid", help="CLIK method")
+    parser.add_argument("--method", default=DEFAULT_METHOD, help="CLIK method")
     parser.add_argument("--send-rate", type=float, default=60.0, help="pose rate [Hz]")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

@@ -84,7 +84,6 @@ def _stream_scenario() -> Scenario:
     scenario = Scenario()
     scenario.servo.enabled = True
     scenario.servo.time_step = STREAM_SERVO_TIME_STEP
-    scenario.clik.method.name = "hybrid"
     return scenario
 
 

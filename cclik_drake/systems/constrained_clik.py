@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, State
 
+from cclik_drake.core.constrained_qp import build_qp, solve_qp
 from cclik_drake.core.methods import (
     METHOD_NAMES,
     MethodConfig,
@@ -279,7 +280,8 @@ class ConstrainedClik(JointPositionController):
         self.DeclareStateOutputPort("weights", self._weights_index)
         self._declare_task_outputs()  # task_error, counters
 
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        update = self._update_qp if self._method.name == "constrained_qp" else self._update
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, update)
 
     # -- accessors (the shared ones are in JointPositionController) ------------------
     @property
@@ -299,6 +301,8 @@ class ConstrainedClik(JointPositionController):
             return m.gradient_projection.influence_distance
         if m.name == "virtual_surface":
             return m.virtual_surface.critical_distance
+        if m.name == "constrained_qp":
+            return m.constrained_qp.influence_distance
         return max(m.weighting.influence_distance, m.hybrid_critical_distance)
 
     def _read_history(self, context: Context) -> StepHistory:
@@ -328,12 +332,45 @@ class ConstrainedClik(JointPositionController):
         state.get_mutable_discrete_state(self._history_H_index).SetFromVector(h)
         state.get_mutable_discrete_state(self._history_P_index).SetFromVector(P.reshape(-1))
 
+    def _update_qp(self, context: Context, state: State) -> None:
+        """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule
+        history and weights of the paper's methods (``weights`` stays all ones)."""
+        started = time.perf_counter()
+        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        tasks, pairs = self._kin.evaluate(robot_context,
+                                          jacobian_distance=self._jacobian_distance,
+                                          max_distance=self._query_distance)
+        error = x_ref - tasks.p_W.reshape(-1)
+        finite = self._check_references(context.get_time(), x_ref, x_dot_ref)
+        if finite is not None:
+            position_ok, ok = finite
+            error = np.where(np.repeat(position_ok, 3), error, 0.0)
+            x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
+        problem = build_qp(
+            self._method.constrained_qp, J=tasks.J, v=x_dot_ref + self._gains * error, q=q,
+            q_min=self._q_lower, q_max=self._q_upper, q_nominal=self._q_initial,
+            qdot_prev=context.get_discrete_state(self._qdot_index).get_value(),
+            qdot_max=self._qdot_max, pair_distance=pairs.distance[pairs.active],
+            pair_gradient=pairs.gradient, dt=self._dt)
+        step = solve_qp(problem)
+        qdot = step.qdot
+        if not np.isfinite(qdot).all():
+            self._log.warning("constrained_qp: non-finite step at t=%.4f; commanding zero "
+                              "joint velocity", context.get_time())
+            qdot = np.zeros(self._n)
+        self._finish_step(context, state, started=started, q=q, qdot=qdot, error=error,
+                          fallback=step.failed)
+        state.get_mutable_discrete_state(self._distance_index).SetFromVector(
+            np.minimum(pairs.distance, self._query_distance))
+
     def _update(self, context: Context, state: State) -> None:
         started = time.perf_counter()
         q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         history = self._read_history(context)
 
-        tasks = self._kin.task_kinematics(robot_context)
+        tasks, pairs = self._kin.evaluate(robot_context,
+                                          jacobian_distance=self._jacobian_distance,
+                                          max_distance=self._query_distance)
         error = x_ref - tasks.p_W.reshape(-1)
         # Per descriptor (3 rows): a non-finite reference position holds the descriptor
         # where it is (no error, no feed-forward); a non-finite velocity alone drops the
@@ -343,9 +380,6 @@ class ConstrainedClik(JointPositionController):
             position_ok, ok = finite
             error = np.where(np.repeat(position_ok, 3), error, 0.0)
             x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
-        pairs = self._kin.pair_distances(robot_context,
-                                         jacobian_distance=self._jacobian_distance,
-                                         max_distance=self._query_distance)
         step_input = StepInput(
             q=q, q_min=self._q_lower, q_max=self._q_upper, J=tasks.J,
             x_dot_ref=x_dot_ref, error=error, gains=self._gains,
@@ -353,7 +387,9 @@ class ConstrainedClik(JointPositionController):
             pair_distance=pairs.distance[pairs.active],
             pair_gradient=pairs.gradient, pair_normal=pairs.nhat_BA_W,
             pair_targets=[self._targets[i] for i in pairs.active],
-            num_checked_pairs=self._np, dt=self._dt, qdot_max=self._qdot_max)
+            num_checked_pairs=self._np, dt=self._dt, qdot_max=self._qdot_max,
+            q_nominal=self._q_initial,
+            qdot_prev=context.get_discrete_state(self._qdot_index).get_value())
         result = clik_step(self._method, step_input, history, config_validated=True)
         self._finish_step(context, state, started=started, q=q, qdot=result.qdot,
                           error=error, fallback=bool(result.fallback_used))

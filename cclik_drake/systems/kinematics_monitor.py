@@ -57,7 +57,8 @@ class KinematicsMonitor(LeafSystem):
         self._distance_cache = self.DeclareCacheEntry(
             description="pair distances at the input positions",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None), calc=self._calc_distances),
+                allocate=lambda: AbstractValue.Make(np.zeros(self._kin.num_pairs)),
+                calc=self._calc_distances),
             prerequisites_of_calc={self._context_cache.ticket()},
         )
         nt = len(self._kin.task_names)
@@ -81,18 +82,17 @@ class KinematicsMonitor(LeafSystem):
     def _calc_distances(self, context: Context, value: AbstractValue) -> None:
         robot_context = self._context_cache.Eval(context)
         # Distances only; the closest pair's witness points are queried on demand.
-        pairs = self._kin.pair_distances(robot_context, jacobian_distance=-np.inf)
-        value.set_value(pairs)
+        value.set_value(self._kin.all_distances(robot_context))
 
     def _calc_task_position(self, context: Context, output: BasicVector) -> None:
         robot_context = self._context_cache.Eval(context)
         output.SetFromVector(self._kin.task_positions(robot_context).reshape(-1))
 
     def _calc_pair_distance(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._distance_cache.Eval(context).distance)
+        output.SetFromVector(self._distance_cache.Eval(context))
 
     def _calc_closest_pair(self, context: Context, output: BasicVector) -> None:
-        distance = self._distance_cache.Eval(context).distance
+        distance = self._distance_cache.Eval(context)
         if distance.size == 0 or not np.any(np.isfinite(distance)):
             output.SetFromVector(np.concatenate([[np.inf], np.zeros(6)]))
             return

@@ -11,9 +11,15 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import JacobianWrtVariable, PrismaticJoint, RevoluteJoint
 from pydrake.systems.framework import Context, Diagram
 
+from cclik_drake.core.joint_axes import (
+    JointAxes,
+    WorldAxes,
+    joint_axes_in_world,
+    point_jacobians,
+)
 from cclik_drake.model import RobotModel
 
 __all__ = ["PairDistances", "RobotKinematics", "TaskKinematics"]
@@ -113,6 +119,20 @@ class RobotKinematics:
         self._side_body = np.array([entry[0] for entry in ordered], dtype=int).reshape(-1)
         self._side_R_BG = np.array([entry[1] for entry in ordered]).reshape(-1, 3, 3)
         self._side_p_BG = np.array([entry[2] for entry in ordered]).reshape(-1, 3)
+        # Fast path (every joint revolute, prismatic or welded): all Jacobians from the
+        # joint axes and one pass of body poses (core.joint_axes), no per-point Drake call.
+        self._axes = _joint_axes(robot)
+        self._poses_port = plant.get_body_poses_output_port()
+        self._side_plant_body = np.array(
+            [int(self._body_frames[slot].body().index()) for slot in self._side_body])
+        self._task_body = np.array([int(frame.body().index()) for frame in self._task_frames],
+                                   dtype=int)
+        task_X_BF = [frame.GetFixedPoseInBodyFrame() for frame in self._task_frames]
+        self._task_p_BF = np.array([X.translation() for X in task_X_BF]).reshape(-1, 3)
+        # Drake sorts ComputeSignedDistancePairwiseClosestPoints results by (id_A, id_B),
+        # so an unculled query lists the same pairs in the same order every time: the
+        # result index -> pair map is read once (see _unculled_order).
+        self._unculled: tuple[int, np.ndarray, np.ndarray] | None = None
 
     def _body_frame_of(self, inspector, geometry_id):
         """Body frame a geometry is attached to, or None for the world (a fixed obstacle)."""
@@ -120,6 +140,16 @@ class RobotKinematics:
         if body is None or body.index() == self.robot.plant.world_body().index():
             return None
         return body.body_frame()
+
+    @property
+    def uses_joint_axes(self) -> bool:
+        """Whether Jacobians come from the joint axes (every joint revolute/prismatic)."""
+        return self._axes is not None
+
+    def body_poses(self, plant_context: Context) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_WB, p_WB)`` of every body, indexed by ``BodyIndex``: (nb, 3, 3), (nb, 3)."""
+        X = np.array([pose.GetAsMatrix4() for pose in self._poses_port.Eval(plant_context)])
+        return X[:, :3, :3], X[:, :3, 3]
 
     def plant_context(self, root_context: Context) -> Context:
         """The plant's context inside a context of the robot diagram."""
@@ -139,6 +169,9 @@ class RobotKinematics:
         """Positions and stacked translational Jacobians of the descriptors (eqs 1, 4)."""
         plant = self.robot.plant
         plant_context = self.plant_context(root_context)
+        if self._axes is not None:
+            R_WB, p_WB = self.body_poses(plant_context)
+            return self._task_kinematics_from_poses(R_WB, p_WB)[0]
         p_W = np.empty((len(self._task_frames), 3))
         J = np.empty((3 * len(self._task_frames), self.num_positions))
         origin = np.zeros(3)
@@ -148,6 +181,137 @@ class RobotKinematics:
                 plant_context, JacobianWrtVariable.kV, frame, origin,
                 self._world_frame, self._world_frame)
         return TaskKinematics(p_W=p_W, J=J)
+
+    def _task_kinematics_from_poses(self, R_WB: np.ndarray, p_WB: np.ndarray
+                                    ) -> tuple[TaskKinematics, WorldAxes]:
+        """Task kinematics from body poses, and the world joint axes it used."""
+        b = self._task_body
+        p_W = np.einsum("kij,kj->ki", R_WB[b], self._task_p_BF) + p_WB[b]
+        world = joint_axes_in_world(self._axes, R_WB, p_WB)
+        J = point_jacobians(world, p_W, b).reshape(-1, self.num_positions)
+        return TaskKinematics(p_W=p_W, J=J), world
+
+    def evaluate(self, root_context: Context, *, jacobian_distance: float,
+                 max_distance: float = np.inf) -> tuple[TaskKinematics, PairDistances]:
+        """:meth:`task_kinematics` and :meth:`pair_distances` in one pass of body poses."""
+        if self._axes is None:
+            return (self.task_kinematics(root_context),
+                    self.pair_distances(root_context, jacobian_distance=jacobian_distance,
+                                        max_distance=max_distance))
+        plant_context = self.plant_context(root_context)
+        R_WB, p_WB = self.body_poses(plant_context)
+        tasks, world = self._task_kinematics_from_poses(R_WB, p_WB)
+        pairs = self._pairs_from_axes(root_context, R_WB, p_WB, world,
+                                      jacobian_distance=jacobian_distance,
+                                      max_distance=max_distance, jacobians=True)
+        return tasks, pairs
+
+    def all_distances(self, root_context: Context) -> np.ndarray:
+        """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
+        results = self._query_results(root_context, np.inf)
+        index, _ = self._unculled_order(results)
+        d = np.fromiter((result.distance for result in results), dtype=float,
+                        count=len(results))
+        distance = np.full(self.num_pairs, np.inf)
+        known = index >= 0
+        distance[index[known]] = d[known]
+        return distance
+
+    def _query_results(self, root_context: Context, max_distance: float) -> list:
+        sg_context = self.robot.scene_graph.GetMyContextFromRoot(root_context)
+        query = self.robot.scene_graph.get_query_output_port().Eval(sg_context)
+        return query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+
+    def _unculled_order(self, results: list) -> tuple[np.ndarray, np.ndarray]:
+        """For an unculled query: (pair index, swapped) of every result, read once."""
+        if self._unculled is None or self._unculled[0] != len(results):
+            index = np.full(len(results), -1, dtype=int)
+            swapped = np.zeros(len(results), dtype=bool)
+            for i, result in enumerate(results):
+                entry = self._pair_index.get((result.id_A, result.id_B))
+                if entry is not None:
+                    index[i], swapped[i] = entry
+            self._unculled = (len(results), index, swapped)
+        return self._unculled[1], self._unculled[2]
+
+    def _close_results(self, root_context: Context, jacobian_distance: float,
+                       max_distance: float) -> tuple[np.ndarray, list[tuple]]:
+        """All distances (inf beyond ``max_distance``) and the close results, by pair."""
+        results = self._query_results(root_context, max_distance)
+        distance = np.full(self.num_pairs, np.inf)
+        close: list[tuple] = []
+        if max_distance == np.inf:
+            index, swapped = self._unculled_order(results)
+            d = np.fromiter((result.distance for result in results), dtype=float,
+                            count=len(results))
+            known = index >= 0
+            distance[index[known]] = d[known]
+            for i in np.flatnonzero(known & (d < jacobian_distance)):
+                close.append((int(index[i]), bool(swapped[i]), results[i]))
+        else:
+            pair_index = self._pair_index
+            for result in results:
+                entry = pair_index.get((result.id_A, result.id_B))
+                if entry is None:
+                    continue  # a pair the robot model does not check (should not happen)
+                d = result.distance
+                distance[entry[0]] = d
+                if d < jacobian_distance:
+                    close.append((entry[0], entry[1], result))
+        close.sort(key=lambda item: item[0])
+        return distance, close
+
+    def _witness_in_geometry(self, close: list[tuple]) -> tuple[np.ndarray, np.ndarray]:
+        """Witness points in their geometry frames (2k, 3): rows 0..k-1 side A, then B,
+        in the model's (A, B) order (a swapped result exchanges the points and flips the
+        normal), and Drake's normal (k, 3) from B to A."""
+        k = len(close)
+        p_GC = np.empty((2 * k, 3))
+        nhat_BA_W = np.empty((k, 3))
+        for row, (_, swapped, result) in enumerate(close):
+            if swapped:
+                p_GC[row], p_GC[k + row] = result.p_BCb, result.p_ACa
+                nhat_BA_W[row] = result.nhat_BA_W
+                nhat_BA_W[row] *= -1.0
+            else:
+                p_GC[row], p_GC[k + row] = result.p_ACa, result.p_BCb
+                nhat_BA_W[row] = result.nhat_BA_W
+        return p_GC, nhat_BA_W
+
+    def _pairs_from_axes(self, root_context: Context, R_WB: np.ndarray, p_WB: np.ndarray,
+                         world: WorldAxes, *, jacobian_distance: float,
+                         max_distance: float, jacobians: bool) -> PairDistances:
+        distance, close = self._close_results(root_context, jacobian_distance, max_distance)
+        k = len(close)
+        n = self.num_positions
+        active = np.fromiter((item[0] for item in close), dtype=int, count=k)
+        swapped = np.fromiter((item[1] for item in close), dtype=bool, count=k)
+        # Drake's witness point on its geometry A and its normal; the point on B follows
+        # from p_WCa − p_WCb = d · n̂_BA (SignedDistancePair's definition).
+        p_GC = np.empty((k, 3))
+        nhat = np.empty((k, 3))
+        for row, (_, _, result) in enumerate(close):
+            p_GC[row] = result.p_ACa
+            nhat[row] = result.nhat_BA_W
+        d = distance[active]
+        drake_a = active + self.num_pairs * swapped  # side-table row of Drake's A
+        body_a = self._side_plant_body[drake_a]
+        p_BC = (self._side_R_BG[drake_a] @ p_GC[:, :, None])[:, :, 0] + self._side_p_BG[drake_a]
+        p_WCa = (R_WB[body_a] @ p_BC[:, :, None])[:, :, 0] + p_WB[body_a]
+        p_WCb = p_WCa - d[:, None] * nhat
+        flip = swapped[:, None]
+        p_W = np.concatenate([np.where(flip, p_WCb, p_WCa), np.where(flip, p_WCa, p_WCb)])
+        nhat_BA_W = np.where(flip, -nhat, nhat)
+        body = self._side_plant_body[np.concatenate([active, active + self.num_pairs])]
+        if jacobians and k:
+            J = point_jacobians(world, p_W, body)  # (2k, 3, n)
+        else:
+            J = np.zeros((2 * k, 3, n))
+        J_a, J_b = J[:k], J[k:]
+        gradient = (nhat_BA_W[:, None, :] @ (J_a - J_b))[:, 0, :]  # (k, n)
+        return PairDistances(distance=distance, active=active, p_WCa=p_W[:k],
+                             p_WCb=p_W[k:], nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b,
+                             gradient=gradient)
 
     def pair_distances(self, root_context: Context, *, jacobian_distance: float,
                        max_distance: float = np.inf, jacobians: bool = True) -> PairDistances:
@@ -167,38 +331,17 @@ class RobotKinematics:
             jacobians: False skips the Jacobians (zeros) when only witness points matter.
         """
         plant_context = self.plant_context(root_context)
-        sg_context = self.robot.scene_graph.GetMyContextFromRoot(root_context)
-        query = self.robot.scene_graph.get_query_output_port().Eval(sg_context)
-        results = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
-        distance = np.full(self.num_pairs, np.inf)
-        close: list[tuple] = []
-        pair_index = self._pair_index
-        for result in results:
-            entry = pair_index.get((result.id_A, result.id_B))
-            if entry is None:
-                continue  # a pair the robot model does not check (should not happen)
-            index = entry[0]
-            d = result.distance
-            distance[index] = d
-            if d < jacobian_distance:
-                close.append((index, entry[1], result))
-        close.sort(key=lambda item: item[0])
+        if self._axes is not None:
+            R_WB, p_WB = self.body_poses(plant_context)
+            world = joint_axes_in_world(self._axes, R_WB, p_WB)
+            return self._pairs_from_axes(root_context, R_WB, p_WB, world,
+                                         jacobian_distance=jacobian_distance,
+                                         max_distance=max_distance, jacobians=jacobians)
+        distance, close = self._close_results(root_context, jacobian_distance, max_distance)
         k = len(close)
         n = self.num_positions
         active = np.fromiter((item[0] for item in close), dtype=int, count=k)
-        # Witness points in their geometry frames and Drake's normal, in the model's
-        # (A, B) order (a swapped result exchanges the points and flips the normal);
-        # rows 0..k-1 are side A, rows k..2k-1 side B.
-        p_GC = np.empty((2 * k, 3))
-        nhat_BA_W = np.empty((k, 3))
-        for row, (_, swapped, result) in enumerate(close):
-            if swapped:
-                p_GC[row], p_GC[k + row] = result.p_BCb, result.p_ACa
-                nhat_BA_W[row] = result.nhat_BA_W
-                nhat_BA_W[row] *= -1.0
-            else:
-                p_GC[row], p_GC[k + row] = result.p_ACa, result.p_BCb
-                nhat_BA_W[row] = result.nhat_BA_W
+        p_GC, nhat_BA_W = self._witness_in_geometry(close)
         side = np.concatenate([active, active + self.num_pairs])  # (2k,) into the tables
         slot = self._side_body[side]  # (2k,) body slot of each witness point
         # p_BC = R_BG p_GC + p_BG, then r = R_WB p_BC = p_WC − p_WBo.
@@ -237,3 +380,49 @@ def _point_jacobians(J_WB: np.ndarray, r: np.ndarray) -> np.ndarray:
     skew[:, 1, 0], skew[:, 1, 2] = r[:, 2], -r[:, 0]
     skew[:, 2, 0], skew[:, 2, 1] = -r[:, 1], r[:, 0]
     return J_WB[:, 3:] - skew @ J_WB[:, :3]
+
+
+def _joint_axes(robot: RobotModel) -> JointAxes | None:
+    """The joint table of :mod:`cclik_drake.core.joint_axes`, or None when a joint with
+    degrees of freedom is neither revolute nor prismatic (Drake's Jacobians are used)."""
+    plant = robot.plant
+    nv = plant.num_velocities()
+    if plant.num_positions() != nv:
+        return None
+    slot = np.zeros(nv, dtype=int)
+    axis_B = np.zeros((nv, 3))
+    origin_B = np.zeros((nv, 3))
+    prismatic = np.zeros(nv, dtype=bool)
+    parent: dict[int, tuple[int, int]] = {}  # child body -> (parent body, velocity or -1)
+    covered = 0
+    for joint_index in plant.GetJointIndices():
+        joint = plant.get_joint(joint_index)
+        child = int(joint.child_body().index())
+        if joint.num_velocities() == 0:
+            parent[child] = (int(joint.parent_body().index()), -1)
+            continue
+        if isinstance(joint, RevoluteJoint):
+            axis = joint.revolute_axis()
+        elif isinstance(joint, PrismaticJoint):
+            axis = joint.translation_axis()
+            prismatic[joint.velocity_start()] = True
+        else:
+            return None
+        j = joint.velocity_start()
+        X_CM = joint.frame_on_child().GetFixedPoseInBodyFrame()
+        slot[j] = child
+        axis_B[j] = X_CM.rotation().matrix() @ np.asarray(axis, dtype=float)
+        origin_B[j] = X_CM.translation()
+        parent[child] = (int(joint.parent_body().index()), j)
+        covered += 1
+    if covered != nv:
+        return None
+    support = np.zeros((plant.num_bodies(), nv))
+    for b in range(plant.num_bodies()):
+        body = b
+        while body in parent:
+            body, j = parent[body]
+            if j >= 0:
+                support[b, j] = 1.0
+    return JointAxes(slot=slot, axis_B=axis_B, origin_B=origin_B, prismatic=prismatic,
+                     support=support)

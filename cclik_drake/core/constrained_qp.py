@@ -1,0 +1,212 @@
+"""The ``constrained_qp`` step: eq 7's task command solved as a small QP with the joint
+limits, joint speeds and eq 24's normal-velocity condition as hard inequalities.
+
+Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every deviation):
+
+.. math::
+
+    \\min_{\\dot q}\\; \\tfrac12 \\lVert J \\dot q - v \\rVert^2
+      + \\tfrac12 \\lambda^2 \\lVert \\dot q - \\dot q_p \\rVert^2
+      + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2,
+    \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q)
+
+subject to, for every joint ``i`` and every pair ``j`` closer than the influence
+distance ``d_i``,
+
+.. math::
+
+    \\max(-\\dot q_{max,i},\\, -\\xi_J (q_i - q_{min,i})) \\le \\dot q_i
+      \\le \\min(\\dot q_{max,i},\\, \\xi_J (q_{max,i} - q_i)),
+    \\qquad
+    \\nabla d_j^T \\dot q \\ge -\\xi_C (d_j - d_s).
+
+The first is a joint-limit *velocity damper* (a joint may approach its limit no faster
+than exponentially, at rate ``ξ_J``); the second is eq 24's condition on the normal
+velocity of a pair (eq 13/14 gradient), written as an inequality with the same damper
+shape (a pair approaches the safety distance ``d_s`` no faster than exponentially at
+rate ``ξ_C``, and is pushed back out below it). ``W`` of eqs 9-23 is not needed: the
+constraints act only when binding, so joints are never slowed before their limits
+(eq 10's drawback) and no Δ rule is involved (eq 16's flicker).
+
+When the collision inequalities cannot all hold together with the joint bounds, they
+become soft (the least violation in the QP's sense), so the step always has a solution.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import daqp
+import numpy as np
+from numpy.typing import NDArray
+
+from cclik_drake.exceptions import ConfigError
+
+__all__ = [
+    "ConstrainedQpConfig",
+    "QpProblem",
+    "QpStep",
+    "build_qp",
+    "joint_velocity_bounds",
+    "solve_qp",
+]
+
+# DAQP's stand-in for an infinite bound.
+_INF = 1e30
+# DAQP constraint types (``sense``): an ordinary inequality, and a soft one.
+_HARD, _SOFT = 0, 8
+
+
+def _require(ok: bool, what: str, value: object) -> None:
+    if not ok:
+        raise ConfigError(f"expected constrained_qp.{what}, got {value!r}")
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@dataclass
+class ConstrainedQpConfig:
+    """Parameters of the ``constrained_qp`` step (see the module docstring)."""
+
+    # Regularisation lambda towards the posture velocity [m/rad]; like eq 8's damping it
+    # keeps the step bounded at singularities.
+    damping: float = 0.03
+    # Weight mu of the change of joint velocity from the previous step [m²/rad²]; it
+    # smooths the output (joint acceleration) at a small cost in lag.
+    smoothing: float = 0.002
+    # Gain k_p of the posture velocity k_p (q_nom - q) the regularisation pulls towards
+    # [1/s]; q_nom is the controller's initial (settled) pose. 0: towards zero velocity.
+    posture_gain: float = 1.0
+    # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
+    joint_limit_rate: float = 50.0
+    # Safety distance d_s every checked pair is kept beyond [m].
+    safety_distance: float = 0.01
+    # Pairs closer than this get a collision inequality [m].
+    influence_distance: float = 0.10
+    # Rate xi_C of the collision velocity damper [1/s] (capped at 1/dt).
+    collision_rate: float = 20.0
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the field when a value is out of range."""
+        for name in ("damping", "smoothing", "posture_gain"):
+            value = getattr(self, name)
+            _require(_finite(value) and value >= 0, f"{name} >= 0", value)
+        for name in ("joint_limit_rate", "collision_rate"):
+            value = getattr(self, name)
+            _require(_finite(value) and value > 0, f"{name} > 0 [1/s]", value)
+        _require(_finite(self.safety_distance) and self.safety_distance >= 0,
+                 "safety_distance >= 0 [m]", self.safety_distance)
+        _require(_finite(self.influence_distance)
+                 and self.influence_distance > self.safety_distance,
+                 "influence_distance > safety_distance [m]", self.influence_distance)
+
+
+class QpProblem(NamedTuple):
+    """``min ½ q̇ᵀHq̇ + fᵀq̇`` s.t. ``lower ≤ q̇ ≤ upper`` and ``A q̇ ≥ b`` (DAQP's form)."""
+
+    H: NDArray[np.float64]
+    f: NDArray[np.float64]
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    A: NDArray[np.float64]
+    b: NDArray[np.float64]
+
+
+class QpStep(NamedTuple):
+    """Result of :func:`solve_qp`."""
+
+    #: Joint velocity (n,).
+    qdot: NDArray[np.float64]
+    #: Whether the collision inequalities had to be softened (infeasible as hard).
+    softened: bool
+    #: Whether the solver failed and the step fell back to zero velocity.
+    failed: bool
+
+
+def joint_velocity_bounds(q: NDArray[np.float64], q_min: NDArray[np.float64],
+                          q_max: NDArray[np.float64], qdot_max: NDArray[np.float64] | None,
+                          rate: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The joint-limit velocity damper intersected with the speed limit.
+
+    ``max(−q̇_max, −ξ (q − q_min)) ≤ q̇ ≤ min(q̇_max, ξ (q_max − q))``; an infinite limit
+    (an unbounded joint) gives no bound, and ``q`` outside its range gives a bound that
+    moves it back (the interval always holds 0 or points inside).
+    """
+    with np.errstate(invalid="ignore"):
+        lower = -rate * (q - q_min)
+        upper = rate * (q_max - q)
+    lower = np.where(np.isfinite(lower), lower, -np.inf)
+    upper = np.where(np.isfinite(upper), upper, np.inf)
+    if qdot_max is not None:
+        lower = np.maximum(lower, -qdot_max)
+        upper = np.minimum(upper, qdot_max)
+    # A joint past its limit by more than q̇_max/ξ cannot be brought back within the speed
+    # limit in one step: keep the interval non-empty at the speed limit.
+    upper = np.maximum(upper, lower)
+    return lower, upper
+
+
+def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[np.float64],
+             q: NDArray[np.float64], q_min: NDArray[np.float64], q_max: NDArray[np.float64],
+             q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
+             qdot_max: NDArray[np.float64] | None, pair_distance: NDArray[np.float64],
+             pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
+    """The QP of the module docstring for one step.
+
+    Args:
+        config: Validated parameters.
+        J: (m, n) task Jacobian.
+        v: (m,) task command ``ẋ_r + K e`` of eq 7.
+        q, q_min, q_max: (n,) joint positions and limits (±inf for an unbounded joint).
+        q_nominal: (n,) posture the regularisation pulls towards.
+        qdot_prev: (n,) joint velocity of the previous step.
+        qdot_max: (n,) joint speed limits, or None.
+        pair_distance: (k,) signed distances of the pairs to constrain [m].
+        pair_gradient: (k, n) their gradients ``∂d/∂q`` (eq 13/14).
+        dt: Controller period [s] (caps both damper rates at 1/dt).
+    """
+    n = q.shape[0]
+    lam2 = config.damping ** 2
+    mu = config.smoothing
+    H = J.T @ J
+    H.flat[::n + 1] += lam2 + mu
+    qdot_posture = config.posture_gain * (q_nominal - q)
+    f = -(J.T @ v + lam2 * qdot_posture + mu * qdot_prev)
+    cap = 1.0 / dt if dt > 0 else np.inf
+    lower, upper = joint_velocity_bounds(q, q_min, q_max, qdot_max,
+                                         min(config.joint_limit_rate, cap))
+    near = pair_distance < config.influence_distance
+    A = pair_gradient[near]
+    b = -min(config.collision_rate, cap) * (pair_distance[near] - config.safety_distance)
+    return QpProblem(H=H, f=f, lower=lower, upper=upper, A=A, b=b)
+
+
+def solve_qp(problem: QpProblem) -> QpStep:
+    """Solve a :class:`QpProblem` with DAQP (dual active set, dense).
+
+    The collision rows are hard first; if DAQP reports the problem infeasible they are
+    solved again as soft constraints. A solver failure gives zero velocity (``failed``).
+    """
+    n = problem.f.shape[0]
+    k = problem.b.shape[0]
+    upper = np.empty(n + k)
+    lower = np.empty(n + k)
+    upper[:n] = np.minimum(problem.upper, _INF)
+    lower[:n] = np.maximum(problem.lower, -_INF)
+    upper[n:] = _INF
+    lower[n:] = problem.b
+    sense = np.zeros(n + k, dtype=np.int32)
+    A = problem.A if k else np.zeros((0, n))
+    x, _, exitflag, _ = daqp.solve(problem.H, problem.f, A, upper, lower, sense)
+    if exitflag >= 1:
+        return QpStep(qdot=np.asarray(x, dtype=float), softened=False, failed=False)
+    if k:
+        sense[n:] = _SOFT
+        x, _, exitflag, _ = daqp.solve(problem.H, problem.f, A, upper, lower, sense)
+        if exitflag >= 1 or exitflag == 2:
+            return QpStep(qdot=np.asarray(x, dtype=float), softened=True, failed=False)
+    return QpStep(qdot=np.zeros(n), softened=k > 0, failed=True)
