@@ -139,3 +139,54 @@ def test_max_distance_culls_far_pairs_and_keeps_near_ones(kin):
     assert np.all(np.isinf(culled.distance[~near]))
     np.testing.assert_array_equal(culled.active, full.active)
     np.testing.assert_allclose(culled.gradient, full.gradient, atol=1e-15)
+
+
+def _drake_path(kin):
+    """A copy of the evaluator that uses Drake's per-point/per-body Jacobians."""
+    import copy
+
+    other = copy.copy(kin)
+    other._axes = None
+    return other
+
+
+def test_joint_axis_jacobians_equal_drakes(kin):
+    """The joint-axis fast path (core.joint_axes) equals Drake's Jacobians to rounding."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    assert kin.uses_joint_axes
+    drake = _drake_path(kin)
+    plant = kin.robot.plant
+    rng = np.random.default_rng(11)
+    context = kin.robot_diagram.CreateDefaultContext()
+    for _ in range(20):
+        kin.set_positions(context, _random_q(kin, rng))
+        tasks, pairs = kin.evaluate(context, jacobian_distance=0.3, max_distance=0.3)
+        plant_context = kin.plant_context(context)
+        for k, name in enumerate(kin.task_names):
+            frame = kin.robot.task_frames[name]
+            J = plant.CalcJacobianTranslationalVelocity(
+                plant_context, JacobianWrtVariable.kV, frame, np.zeros(3),
+                plant.world_frame(), plant.world_frame())
+            np.testing.assert_allclose(tasks.J[3 * k:3 * k + 3], J, atol=1e-12)
+            np.testing.assert_allclose(tasks.p_W[k],
+                                       frame.CalcPoseInWorld(plant_context).translation(),
+                                       atol=1e-12)
+        reference = drake.pair_distances(context, jacobian_distance=0.3, max_distance=0.3)
+        np.testing.assert_array_equal(pairs.active, reference.active)
+        for name in ("p_WCa", "p_WCb", "nhat_BA_W", "J_a", "J_b", "gradient"):
+            np.testing.assert_allclose(getattr(pairs, name), getattr(reference, name),
+                                       atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(pairs.distance, reference.distance)
+
+
+def test_unculled_query_order_is_fixed(kin):
+    """all_distances (Drake's sorted order, read once) equals an id-matched query."""
+    drake = _drake_path(kin)
+    rng = np.random.default_rng(12)
+    context = kin.robot_diagram.CreateDefaultContext()
+    for _ in range(20):
+        kin.set_positions(context, _random_q(kin, rng))
+        by_id = drake.pair_distances(context, jacobian_distance=-np.inf, max_distance=1e9)
+        np.testing.assert_array_equal(kin.all_distances(context), by_id.distance)
+        assert np.isfinite(by_id.distance).all()

@@ -32,7 +32,8 @@ When the collision inequalities cannot all hold together with the joint bounds, 
 become soft (the least violation in the QP's sense), so the step always has a solution.
 """
 
-from __future__ import annotations
+# No ``from __future__ import annotations``: pydrake's ``yaml_load_typed`` reads the
+# field types of ConstrainedQpConfig at run time.
 
 import math
 from dataclasses import dataclass
@@ -53,10 +54,8 @@ __all__ = [
     "solve_qp",
 ]
 
-# DAQP's stand-in for an infinite bound.
-_INF = 1e30
-# DAQP constraint types (``sense``): an ordinary inequality, and a soft one.
-_HARD, _SOFT = 0, 8
+# DAQP constraint type (``sense``) of a soft inequality (0 is an ordinary one).
+_SOFT = 8
 
 
 def _require(ok: bool, what: str, value: object) -> None:
@@ -106,14 +105,14 @@ class ConstrainedQpConfig:
 
 
 class QpProblem(NamedTuple):
-    """``min ½ q̇ᵀHq̇ + fᵀq̇`` s.t. ``lower ≤ q̇ ≤ upper`` and ``A q̇ ≥ b`` (DAQP's form)."""
+    """``min ½ q̇ᵀHq̇ + fᵀq̇`` s.t. ``lower ≤ [q̇; A q̇] ≤ upper`` (DAQP's form: the first n
+    entries of ``lower``/``upper`` bound ``q̇`` itself, the others the rows of ``A``)."""
 
     H: NDArray[np.float64]
     f: NDArray[np.float64]
+    A: NDArray[np.float64]
     lower: NDArray[np.float64]
     upper: NDArray[np.float64]
-    A: NDArray[np.float64]
-    b: NDArray[np.float64]
 
 
 class QpStep(NamedTuple):
@@ -133,20 +132,16 @@ def joint_velocity_bounds(q: NDArray[np.float64], q_min: NDArray[np.float64],
     """The joint-limit velocity damper intersected with the speed limit.
 
     ``max(−q̇_max, −ξ (q − q_min)) ≤ q̇ ≤ min(q̇_max, ξ (q_max − q))``; an infinite limit
-    (an unbounded joint) gives no bound, and ``q`` outside its range gives a bound that
-    moves it back (the interval always holds 0 or points inside).
+    (an unbounded joint) gives no bound (``q`` is finite), and ``q`` outside its range
+    gives a bound that moves it back. Where that is faster than ``q̇_max`` allows, the
+    interval collapses to the speed limit nearest to it (never empty).
     """
-    with np.errstate(invalid="ignore"):
-        lower = -rate * (q - q_min)
-        upper = rate * (q_max - q)
-    lower = np.where(np.isfinite(lower), lower, -np.inf)
-    upper = np.where(np.isfinite(upper), upper, np.inf)
+    lower = rate * (q_min - q)
+    upper = rate * (q_max - q)
     if qdot_max is not None:
-        lower = np.maximum(lower, -qdot_max)
-        upper = np.minimum(upper, qdot_max)
-    # A joint past its limit by more than q̇_max/ξ cannot be brought back within the speed
-    # limit in one step: keep the interval non-empty at the speed limit.
-    upper = np.maximum(upper, lower)
+        np.maximum(lower, -qdot_max, out=lower)
+        np.minimum(upper, qdot_max, out=upper)
+    np.maximum(upper, lower, out=upper)
     return lower, upper
 
 
@@ -165,48 +160,53 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
         q_nominal: (n,) posture the regularisation pulls towards.
         qdot_prev: (n,) joint velocity of the previous step.
         qdot_max: (n,) joint speed limits, or None.
-        pair_distance: (k,) signed distances of the pairs to constrain [m].
+        pair_distance: (k,) signed distances of the candidate pairs [m]; those below the
+            influence distance are constrained.
         pair_gradient: (k, n) their gradients ``∂d/∂q`` (eq 13/14).
         dt: Controller period [s] (caps both damper rates at 1/dt).
     """
     n = q.shape[0]
-    lam2 = config.damping ** 2
+    lam2 = config.damping * config.damping
     mu = config.smoothing
     H = J.T @ J
     H.flat[::n + 1] += lam2 + mu
-    qdot_posture = config.posture_gain * (q_nominal - q)
-    f = -(J.T @ v + lam2 * qdot_posture + mu * qdot_prev)
-    cap = 1.0 / dt if dt > 0 else np.inf
+    # f = -(Jᵀ v + λ² k_p (q_nom − q) + μ q̇_prev)
+    f = (lam2 * config.posture_gain) * (q - q_nominal)
+    f -= J.T @ v
+    f -= mu * qdot_prev
+    cap = 1.0 / dt if dt > 0 else math.inf
     lower, upper = joint_velocity_bounds(q, q_min, q_max, qdot_max,
                                          min(config.joint_limit_rate, cap))
     near = pair_distance < config.influence_distance
-    A = pair_gradient[near]
-    b = -min(config.collision_rate, cap) * (pair_distance[near] - config.safety_distance)
-    return QpProblem(H=H, f=f, lower=lower, upper=upper, A=A, b=b)
+    if near.all():
+        A, d = pair_gradient, pair_distance
+    else:
+        A, d = pair_gradient[near], pair_distance[near]
+    k = d.shape[0]
+    if k:
+        b = (-min(config.collision_rate, cap)) * (d - config.safety_distance)
+        lower = np.concatenate([lower, b])
+        upper = np.concatenate([upper, np.full(k, math.inf)])
+    return QpProblem(H=H, f=f, A=A.reshape(k, n), lower=lower, upper=upper)
 
 
 def solve_qp(problem: QpProblem) -> QpStep:
     """Solve a :class:`QpProblem` with DAQP (dual active set, dense).
 
     The collision rows are hard first; if DAQP reports the problem infeasible they are
-    solved again as soft constraints. A solver failure gives zero velocity (``failed``).
+    solved again as soft constraints (DAQP's least violation). A solver failure gives zero
+    velocity (``failed``).
     """
-    n = problem.f.shape[0]
-    k = problem.b.shape[0]
-    upper = np.empty(n + k)
-    lower = np.empty(n + k)
-    upper[:n] = np.minimum(problem.upper, _INF)
-    lower[:n] = np.maximum(problem.lower, -_INF)
-    upper[n:] = _INF
-    lower[n:] = problem.b
-    sense = np.zeros(n + k, dtype=np.int32)
-    A = problem.A if k else np.zeros((0, n))
-    x, _, exitflag, _ = daqp.solve(problem.H, problem.f, A, upper, lower, sense)
+    H, f, A, lower, upper = problem
+    x, _, exitflag, _ = daqp.solve(H, f, A, upper, lower)
     if exitflag >= 1:
-        return QpStep(qdot=np.asarray(x, dtype=float), softened=False, failed=False)
+        return QpStep(qdot=x, softened=False, failed=False)
+    n = f.shape[0]
+    k = A.shape[0]
     if k:
+        sense = np.zeros(n + k, dtype=np.int32)
         sense[n:] = _SOFT
-        x, _, exitflag, _ = daqp.solve(problem.H, problem.f, A, upper, lower, sense)
-        if exitflag >= 1 or exitflag == 2:
-            return QpStep(qdot=np.asarray(x, dtype=float), softened=True, failed=False)
+        x, _, exitflag, _ = daqp.solve(H, f, A, upper, lower, sense)
+        if exitflag >= 1:
+            return QpStep(qdot=x, softened=True, failed=False)
     return QpStep(qdot=np.zeros(n), softened=k > 0, failed=True)

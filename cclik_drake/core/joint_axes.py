@@ -23,15 +23,22 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["JointAxes", "WorldAxes", "joint_axes_in_world", "point_jacobians"]
+__all__ = [
+    "JointAxes",
+    "WorldAxes",
+    "joint_axes_in_world",
+    "local_vectors",
+    "point_jacobians",
+    "world_axes",
+]
 
 
-# Levi-Civita map: (a @ _SKEW).reshape(3, 3) is [a]_x, the matrix with [a]_x r = a x r.
-_SKEW = np.zeros((3, 9))
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    # [a]_x[i, j] = -a_k and [a]_x[j, i] = a_k for each cyclic (i, j, k).
-    _SKEW[_k, 3 * _i + _j] = -1.0
-    _SKEW[_k, 3 * _j + _i] = 1.0
+# _SKEW_T[c, 3 l + i] = [e_c]_x[i, l]: (a @ _SKEW_T)[3 l + i] = ([a]_x)[i, l].
+_SKEW_T = np.zeros((3, 9))
+for _c, _i, _l in ((0, 2, 1), (1, 0, 2), (2, 1, 0)):
+    # For each cyclic (i, l, c) = (x, y, z) ...: [a]_x[i, l] = -a_c and [a]_x[l, i] = a_c.
+    _SKEW_T[_c, 3 * _l + _i] = 1.0
+    _SKEW_T[_c, 3 * _i + _l] = -1.0
 
 
 class JointAxes(NamedTuple):
@@ -57,9 +64,9 @@ class WorldAxes(NamedTuple):
     """The joint axes at one configuration, arranged for :func:`point_jacobians`.
 
     Attributes:
-        skew_T: (3, 3 nv) ``[[â_1]_×; …; [â_nv]_×]ᵀ`` for revolute joints (zero for
-            prismatic ones), so ``p @ skew_T`` is every ``â_j × p``.
-        offset: (3 nv,) ``−â_j × o_j`` for revolute joints plus ``â_j`` for prismatic ones.
+        skew_T: (3, 3 nv) with ``(p @ skew_T)[3 j + i] = (â_j × p)_i`` for revolute
+            joints (zero columns for prismatic ones).
+        offset: (3 nv,) ``−â_j × o_j`` for revolute joints, ``â_j`` for prismatic ones.
         support3: (num_bodies, 3 nv) ``support`` with each column repeated 3 times.
     """
 
@@ -68,24 +75,44 @@ class WorldAxes(NamedTuple):
     support3: NDArray[np.float64]
 
 
-def joint_axes_in_world(axes: JointAxes, R_WB: NDArray[np.float64], p_WB: NDArray[np.float64]
-                        ) -> WorldAxes:
-    """The world joint axes ``â_j`` through ``o_j`` from body poses.
+def local_vectors(axes: JointAxes) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
+    """Homogeneous body-frame vectors (2 nv, 4) of the axes (w = 0) and axis points
+    (w = 1), and the body of each row: ``X_WB[body] @ row`` gives them in world."""
+    nv = axes.slot.shape[0]
+    local = np.zeros((2 * nv, 4))
+    local[:nv, :3] = axes.axis_B
+    local[nv:, :3] = axes.origin_B
+    local[nv:, 3] = 1.0
+    return local, np.concatenate([axes.slot, axes.slot])
+
+
+def world_axes(axes: JointAxes, a_W: NDArray[np.float64], o_W: NDArray[np.float64],
+               support3: NDArray[np.float64] | None = None) -> WorldAxes:
+    """:class:`WorldAxes` from the world axes ``â_j`` (nv, 3) through ``o_j`` (nv, 3).
 
     Args:
         axes: The joint table.
-        R_WB: (num_bodies, 3, 3) body orientations in world.
-        p_WB: (num_bodies, 3) body origins in world [m].
+        a_W, o_W: The axes and axis points in world (e.g. ``X_WB @`` :func:`local_vectors`).
+        support3: ``np.repeat(axes.support, 3, axis=1)``, if the caller keeps it.
     """
+    revolute = ~axes.prismatic
+    skew = (a_W * revolute[:, None]) @ _SKEW_T  # (nv, 9): [j, 3 l + i] = [â_j]_x[i, l]
+    # -â_j × o_j = o_j × â_j; [â_j]_x o_j = Σ_l [â_j]_x[i, l] o_j[l].
+    offset = -(o_W[:, None, :] @ skew.reshape(-1, 3, 3))[:, 0, :]
+    offset[axes.prismatic] = a_W[axes.prismatic]
+    skew_T = skew.reshape(-1, 3, 3).transpose(1, 0, 2).reshape(3, -1)
+    if support3 is None:
+        support3 = np.repeat(axes.support, 3, axis=1)
+    return WorldAxes(skew_T=skew_T, offset=offset.reshape(-1), support3=support3)
+
+
+def joint_axes_in_world(axes: JointAxes, R_WB: NDArray[np.float64], p_WB: NDArray[np.float64]
+                        ) -> WorldAxes:
+    """:class:`WorldAxes` from body poses ``R_WB`` (nb, 3, 3), ``p_WB`` (nb, 3)."""
     R = R_WB[axes.slot]  # (nv, 3, 3)
     a_W = (R @ axes.axis_B[:, :, None])[:, :, 0]
     o_W = (R @ axes.origin_B[:, :, None])[:, :, 0] + p_WB[axes.slot]
-    revolute = ~axes.prismatic
-    skew = (a_W * revolute[:, None]) @ _SKEW  # (nv, 9) rows of [â_j]_×
-    skew = skew.reshape(-1, 3, 3)
-    offset = -(skew @ o_W[:, :, None])[:, :, 0] + a_W * axes.prismatic[:, None]
-    return WorldAxes(skew_T=skew.reshape(-1, 3).T, offset=offset.reshape(-1),
-                     support3=np.repeat(axes.support, 3, axis=1))
+    return world_axes(axes, a_W, o_W)
 
 
 def point_jacobians(world: WorldAxes, p_W: NDArray[np.float64], body: NDArray[np.int_]
@@ -93,11 +120,12 @@ def point_jacobians(world: WorldAxes, p_W: NDArray[np.float64], body: NDArray[np
     """Translational Jacobians (k, 3, nv) of world points ``p_W`` (k, 3) on bodies ``body``.
 
     Args:
-        world: From :func:`joint_axes_in_world`.
+        world: From :func:`world_axes`.
         p_W: (k, 3) points in world [m].
         body: (k,) index of the body each point moves with (rows of ``axes.support``).
     """
     columns = p_W @ world.skew_T  # (k, 3 nv): â_j × p, joint-major
     columns += world.offset
     columns *= world.support3[body]
-    return columns.reshape(p_W.shape[0], -1, 3).transpose(0, 2, 1)
+    nv = world.offset.shape[0] // 3
+    return columns.reshape(p_W.shape[0], nv, 3).transpose(0, 2, 1)

@@ -358,8 +358,8 @@ class ConstrainedClik(JointPositionController):
             self._log.warning("constrained_qp: non-finite step at t=%.4f; commanding zero "
                               "joint velocity", context.get_time())
             qdot = np.zeros(self._n)
-        self._finish_step(context, state, started=started, q=q, qdot=qdot, error=error,
-                          fallback=step.failed)
+        self._finish_bounded_step(context, state, started=started, q=q, qdot=qdot,
+                                  error=error, fallback=step.failed)
         state.get_mutable_discrete_state(self._distance_index).SetFromVector(
             np.minimum(pairs.distance, self._query_distance))
 

@@ -266,6 +266,28 @@ class JointPositionController(LeafSystem):
         x_dot_ref = np.asarray(self._reference_velocity.Eval(context), dtype=float)
         return q, robot_context, x_ref, x_dot_ref
 
+    def _finish_bounded_step(self, context: Context, state: State, *, started: float,
+                             q: np.ndarray, qdot: np.ndarray, error: np.ndarray,
+                             fallback: bool) -> None:
+        """:meth:`_finish_step` for a ``q̇`` that already respects the speed and position
+        limits up to a solver tolerance (a QP step): ``q̇`` is clipped to the speed limit
+        instead of scaled, and ``q`` clamped (counted) as there."""
+        discrete = context.get_discrete_state(self._counters_index).get_value()
+        if self._qdot_max is not None:
+            qdot = np.clip(qdot, -self._qdot_max, self._qdot_max)
+        q_next = q + self._dt * qdot
+        q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
+        clamped = bool((np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE).any())
+        if clamped:
+            self._log.debug("joint clamp at t=%.4f", context.get_time())
+        counters = (discrete[0] + 1.0, discrete[1] + clamped, discrete[2] + fallback,
+                    time.perf_counter() - started)
+        mutable = state.get_mutable_discrete_state
+        mutable(self._q_index).SetFromVector(q_clamped)
+        mutable(self._qdot_index).SetFromVector((q_clamped - q) / self._dt)
+        mutable(self._error_index).SetFromVector(error)
+        mutable(self._counters_index).SetFromVector(np.array(counters))
+
     def _finish_step(self, context: Context, state: State, *, started: float,
                      q: np.ndarray, qdot: np.ndarray, error: np.ndarray,
                      fallback: bool) -> None:

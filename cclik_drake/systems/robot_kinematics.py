@@ -17,8 +17,9 @@ from pydrake.systems.framework import Context, Diagram
 from cclik_drake.core.joint_axes import (
     JointAxes,
     WorldAxes,
-    joint_axes_in_world,
+    local_vectors,
     point_jacobians,
+    world_axes,
 )
 from cclik_drake.model import RobotModel
 
@@ -124,11 +125,23 @@ class RobotKinematics:
         self._axes = _joint_axes(robot)
         self._poses_port = plant.get_body_poses_output_port()
         self._side_plant_body = np.array(
-            [int(self._body_frames[slot].body().index()) for slot in self._side_body])
+            [int(self._body_frames[slot].body().index()) for slot in self._side_body],
+            dtype=int)
         self._task_body = np.array([int(frame.body().index()) for frame in self._task_frames],
                                    dtype=int)
-        task_X_BF = [frame.GetFixedPoseInBodyFrame() for frame in self._task_frames]
-        self._task_p_BF = np.array([X.translation() for X in task_X_BF]).reshape(-1, 3)
+        task_p_BF = np.array([frame.GetFixedPoseInBodyFrame().translation()
+                              for frame in self._task_frames]).reshape(-1, 3)
+        X_BG = np.zeros((len(ordered), 4, 4))
+        X_BG[:, :3, :3], X_BG[:, :3, 3], X_BG[:, 3, 3] = self._side_R_BG, self._side_p_BG, 1.0
+        self._side_X_BG = X_BG
+        if self._axes is not None:
+            # One batched transform per step: the joint axes (w = 0), the axis points and
+            # the descriptor points (w = 1), each on its body.
+            local, local_body = local_vectors(self._axes)
+            task_local = np.concatenate([task_p_BF, np.ones((len(task_p_BF), 1))], axis=1)
+            self._local = np.concatenate([local, task_local])[:, :, None]
+            self._local_body = np.concatenate([local_body, self._task_body])
+            self._support3 = np.repeat(self._axes.support, 3, axis=1)
         # Drake sorts ComputeSignedDistancePairwiseClosestPoints results by (id_A, id_B),
         # so an unculled query lists the same pairs in the same order every time: the
         # result index -> pair map is read once (see _unculled_order).
@@ -146,10 +159,9 @@ class RobotKinematics:
         """Whether Jacobians come from the joint axes (every joint revolute/prismatic)."""
         return self._axes is not None
 
-    def body_poses(self, plant_context: Context) -> tuple[np.ndarray, np.ndarray]:
-        """``(R_WB, p_WB)`` of every body, indexed by ``BodyIndex``: (nb, 3, 3), (nb, 3)."""
-        X = np.array([pose.GetAsMatrix4() for pose in self._poses_port.Eval(plant_context)])
-        return X[:, :3, :3], X[:, :3, 3]
+    def body_poses(self, plant_context: Context) -> np.ndarray:
+        """(nb, 4, 4) homogeneous world pose ``X_WB`` of every body, by ``BodyIndex``."""
+        return np.array([pose.GetAsMatrix4() for pose in self._poses_port.Eval(plant_context)])
 
     def plant_context(self, root_context: Context) -> Context:
         """The plant's context inside a context of the robot diagram."""
@@ -170,8 +182,8 @@ class RobotKinematics:
         plant = self.robot.plant
         plant_context = self.plant_context(root_context)
         if self._axes is not None:
-            R_WB, p_WB = self.body_poses(plant_context)
-            return self._task_kinematics_from_poses(R_WB, p_WB)[0]
+            tasks, _ = self._task_kinematics_from_poses(self.body_poses(plant_context))
+            return tasks
         p_W = np.empty((len(self._task_frames), 3))
         J = np.empty((3 * len(self._task_frames), self.num_positions))
         origin = np.zeros(3)
@@ -182,13 +194,17 @@ class RobotKinematics:
                 self._world_frame, self._world_frame)
         return TaskKinematics(p_W=p_W, J=J)
 
-    def _task_kinematics_from_poses(self, R_WB: np.ndarray, p_WB: np.ndarray
-                                    ) -> tuple[TaskKinematics, WorldAxes]:
+    def _world_points(self, X_WB: np.ndarray) -> tuple[WorldAxes, np.ndarray]:
+        """The world joint axes and descriptor positions (nt, 3) from body poses."""
+        nv = self.num_positions
+        V = (X_WB[self._local_body] @ self._local)[:, :3, 0]
+        world = world_axes(self._axes, V[:nv], V[nv:2 * nv], self._support3)
+        return world, V[2 * nv:]
+
+    def _task_kinematics_from_poses(self, X_WB: np.ndarray) -> tuple[TaskKinematics, WorldAxes]:
         """Task kinematics from body poses, and the world joint axes it used."""
-        b = self._task_body
-        p_W = np.einsum("kij,kj->ki", R_WB[b], self._task_p_BF) + p_WB[b]
-        world = joint_axes_in_world(self._axes, R_WB, p_WB)
-        J = point_jacobians(world, p_W, b).reshape(-1, self.num_positions)
+        world, p_W = self._world_points(X_WB)
+        J = point_jacobians(world, p_W, self._task_body).reshape(-1, self.num_positions)
         return TaskKinematics(p_W=p_W, J=J), world
 
     def evaluate(self, root_context: Context, *, jacobian_distance: float,
@@ -198,13 +214,16 @@ class RobotKinematics:
             return (self.task_kinematics(root_context),
                     self.pair_distances(root_context, jacobian_distance=jacobian_distance,
                                         max_distance=max_distance))
-        plant_context = self.plant_context(root_context)
-        R_WB, p_WB = self.body_poses(plant_context)
-        tasks, world = self._task_kinematics_from_poses(R_WB, p_WB)
-        pairs = self._pairs_from_axes(root_context, R_WB, p_WB, world,
-                                      jacobian_distance=jacobian_distance,
-                                      max_distance=max_distance, jacobians=True)
-        return tasks, pairs
+        X_WB = self.body_poses(self.plant_context(root_context))
+        world, p_task = self._world_points(X_WB)
+        distance, close = self._close_results(root_context, jacobian_distance, max_distance)
+        witness = self._witness_points(X_WB, distance, close)
+        nt = len(self._task_frames)
+        k = witness[0].shape[0]
+        J = point_jacobians(world, np.concatenate([p_task, witness[1]]),
+                            np.concatenate([self._task_body, witness[2]]))
+        tasks = TaskKinematics(p_W=p_task, J=J[:nt].reshape(-1, self.num_positions))
+        return tasks, self._pair_result(distance, witness, J[nt:], k)
 
     def all_distances(self, root_context: Context) -> np.ndarray:
         """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
@@ -249,9 +268,9 @@ class RobotKinematics:
             for i in np.flatnonzero(known & (d < jacobian_distance)):
                 close.append((int(index[i]), bool(swapped[i]), results[i]))
         else:
-            pair_index = self._pair_index
+            get = self._pair_index.get
             for result in results:
-                entry = pair_index.get((result.id_A, result.id_B))
+                entry = get((result.id_A, result.id_B))
                 if entry is None:
                     continue  # a pair the robot model does not check (should not happen)
                 d = result.distance
@@ -278,35 +297,34 @@ class RobotKinematics:
                 nhat_BA_W[row] = result.nhat_BA_W
         return p_GC, nhat_BA_W
 
-    def _pairs_from_axes(self, root_context: Context, R_WB: np.ndarray, p_WB: np.ndarray,
-                         world: WorldAxes, *, jacobian_distance: float,
-                         max_distance: float, jacobians: bool) -> PairDistances:
-        distance, close = self._close_results(root_context, jacobian_distance, max_distance)
+    def _witness_points(self, X_WB: np.ndarray, distance: np.ndarray, close: list[tuple]
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(active, p_W, body, nhat_BA_W)`` of the close pairs in the model's (A, B)
+        order: witness points (2k, 3) (rows 0..k-1 on A), their bodies (2k,) and the
+        normals (k, 3) from B to A."""
         k = len(close)
-        n = self.num_positions
         active = np.fromiter((item[0] for item in close), dtype=int, count=k)
         swapped = np.fromiter((item[1] for item in close), dtype=bool, count=k)
         # Drake's witness point on its geometry A and its normal; the point on B follows
         # from p_WCa − p_WCb = d · n̂_BA (SignedDistancePair's definition).
-        p_GC = np.empty((k, 3))
-        nhat = np.empty((k, 3))
-        for row, (_, _, result) in enumerate(close):
-            p_GC[row] = result.p_ACa
-            nhat[row] = result.nhat_BA_W
-        d = distance[active]
+        p_GC = np.ones((k, 4, 1))
+        if k:
+            p_GC[:, :3, 0] = [item[2].p_ACa for item in close]
+            nhat = np.array([item[2].nhat_BA_W for item in close])
+        else:
+            nhat = np.empty((0, 3))
         drake_a = active + self.num_pairs * swapped  # side-table row of Drake's A
-        body_a = self._side_plant_body[drake_a]
-        p_BC = (self._side_R_BG[drake_a] @ p_GC[:, :, None])[:, :, 0] + self._side_p_BG[drake_a]
-        p_WCa = (R_WB[body_a] @ p_BC[:, :, None])[:, :, 0] + p_WB[body_a]
-        p_WCb = p_WCa - d[:, None] * nhat
+        p_WCa = (X_WB[self._side_plant_body[drake_a]] @ (self._side_X_BG[drake_a] @ p_GC)
+                 )[:, :3, 0]
+        p_WCb = p_WCa - distance[active][:, None] * nhat
         flip = swapped[:, None]
         p_W = np.concatenate([np.where(flip, p_WCb, p_WCa), np.where(flip, p_WCa, p_WCb)])
-        nhat_BA_W = np.where(flip, -nhat, nhat)
         body = self._side_plant_body[np.concatenate([active, active + self.num_pairs])]
-        if jacobians and k:
-            J = point_jacobians(world, p_W, body)  # (2k, 3, n)
-        else:
-            J = np.zeros((2 * k, 3, n))
+        return active, p_W, body, np.where(flip, -nhat, nhat)
+
+    def _pair_result(self, distance: np.ndarray, witness: tuple, J: np.ndarray,
+                     k: int) -> PairDistances:
+        active, p_W, _, nhat_BA_W = witness
         J_a, J_b = J[:k], J[k:]
         gradient = (nhat_BA_W[:, None, :] @ (J_a - J_b))[:, 0, :]  # (k, n)
         return PairDistances(distance=distance, active=active, p_WCa=p_W[:k],
@@ -332,11 +350,17 @@ class RobotKinematics:
         """
         plant_context = self.plant_context(root_context)
         if self._axes is not None:
-            R_WB, p_WB = self.body_poses(plant_context)
-            world = joint_axes_in_world(self._axes, R_WB, p_WB)
-            return self._pairs_from_axes(root_context, R_WB, p_WB, world,
-                                         jacobian_distance=jacobian_distance,
-                                         max_distance=max_distance, jacobians=jacobians)
+            X_WB = self.body_poses(plant_context)
+            world, _ = self._world_points(X_WB)
+            distance, close = self._close_results(root_context, jacobian_distance,
+                                                  max_distance)
+            witness = self._witness_points(X_WB, distance, close)
+            k = witness[0].shape[0]
+            if jacobians:
+                J = point_jacobians(world, witness[1], witness[2])
+            else:
+                J = np.zeros((2 * k, 3, self.num_positions))
+            return self._pair_result(distance, witness, J, k)
         distance, close = self._close_results(root_context, jacobian_distance, max_distance)
         k = len(close)
         n = self.num_positions

@@ -60,7 +60,7 @@ def _random_input(seed, m=12, n=14, distances=(0.01, 0.04, 0.1), keys=None, num_
 def test_default_config_validates_and_names_are_checked():
     config = MethodConfig()
     config.validate()
-    assert config.name == "hybrid"
+    assert config.name == "constrained_qp"  # the default step (docs/constrained_qp.md)
     assert config.hybrid_critical_distance == 0.025
     assert config.virtual_surface.critical_distance == 0.05
     with pytest.raises(ConfigError, match="expected one of clik, weighting"):
