@@ -65,7 +65,7 @@ def test_joint_limit_damper_and_unbounded_joints():
 def test_solution_equals_a_general_solver_with_active_constraints():
     rng = np.random.default_rng(1)
     cfg = ConstrainedQpConfig()
-    for trial in range(8):
+    for _ in range(8):
         x = _problem(rng)
         p = build_qp(cfg, **x)
         step = solve_qp(p)
