@@ -79,15 +79,18 @@ class ConstrainedQpConfig:
     smoothing: float = 0.002
     # Gain k_p of the posture velocity k_p (q_nom - q) the regularisation pulls towards
     # [1/s]; q_nom is the controller's initial (settled) pose. 0: towards zero velocity.
-    posture_gain: float = 1.0
+    # In directions the tasks leave free the pull is k_p lambda^2 / (lambda^2 + mu).
+    posture_gain: float = 6.0
     # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
     joint_limit_rate: float = 50.0
-    # Safety distance d_s every checked pair is kept beyond [m].
-    safety_distance: float = 0.01
-    # Pairs closer than this get a collision inequality [m].
-    influence_distance: float = 0.10
+    # Safety distance d_s every checked pair is kept beyond [m] (the linearisation and
+    # the servos' lag eat into it; see docs/constrained_qp.md).
+    safety_distance: float = 0.006
+    # Pairs closer than this get a collision inequality [m]; farther ones could not bind
+    # (their bound -collision_rate (d - d_s) is beyond any segment speed).
+    influence_distance: float = 0.06
     # Rate xi_C of the collision velocity damper [1/s] (capped at 1/dt).
-    collision_rate: float = 20.0
+    collision_rate: float = 100.0
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""

@@ -127,7 +127,9 @@ def test_clik_step_runs_the_qp_and_keeps_speeds_within_limits():
                     qdot_max=np.full(n, 0.5), q_nominal=np.zeros(n), qdot_prev=np.zeros(n))
     result = clik_step(MethodConfig(name="constrained_qp"), inp)
     assert (np.abs(result.qdot) <= 0.5 + 1e-9).all()
-    assert inp.pair_gradient[0] @ result.qdot >= -20.0 * (0.03 - 0.01) - 1e-8
+    cfg = ConstrainedQpConfig()
+    bound = -cfg.collision_rate * (0.03 - cfg.safety_distance)
+    assert inp.pair_gradient[0] @ result.qdot >= bound - 1e-8
 
 
 def test_config_errors_name_the_field():
