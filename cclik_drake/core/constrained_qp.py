@@ -71,16 +71,21 @@ def _finite(x: object) -> bool:
 class ConstrainedQpConfig:
     """Parameters of the ``constrained_qp`` step (see the module docstring)."""
 
-    # Regularisation lambda towards the posture velocity [m/rad]; like eq 8's damping it
-    # keeps the step bounded at singularities.
+    # Damping lambda of the joint velocity [m/rad]; like eq 8's damping it keeps the step
+    # bounded at singularities.
     damping: float = 0.03
     # Weight mu of the change of joint velocity from the previous step [m²/rad²]; it
     # smooths the output (joint acceleration) at a small cost in lag.
     smoothing: float = 0.002
-    # Gain k_p of the posture velocity k_p (q_nom - q) the regularisation pulls towards
-    # [1/s]; q_nom is the controller's initial (settled) pose. 0: towards zero velocity.
-    # In directions the tasks leave free the pull is k_p lambda^2 / (lambda^2 + mu).
-    posture_gain: float = 6.0
+    # Gain k_p of the posture velocity k_p (q_nom - q) [1/s]; q_nom is the controller's
+    # initial (settled) pose.
+    posture_gain: float = 2.0
+    # Weight beta of the posture term, which acts only in the directions the tasks leave
+    # (nearly) free: beta ||N (q̇ - k_p (q_nom - q))||² with the damped null-space
+    # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off.
+    posture_weight: float = 0.01
+    # eps of N: directions of JᵀJ with eigenvalues well below it count as free [m²/rad²].
+    null_space_threshold: float = 0.01
     # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
     joint_limit_rate: float = 50.0
     # Safety distance d_s every checked pair is kept beyond [m] (the linearisation and
@@ -94,12 +99,14 @@ class ConstrainedQpConfig:
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""
-        for name in ("damping", "smoothing", "posture_gain"):
+        for name in ("damping", "smoothing", "posture_gain", "posture_weight"):
             value = getattr(self, name)
             _require(_finite(value) and value >= 0, f"{name} >= 0", value)
         for name in ("joint_limit_rate", "collision_rate"):
             value = getattr(self, name)
             _require(_finite(value) and value > 0, f"{name} > 0 [1/s]", value)
+        _require(_finite(self.null_space_threshold) and self.null_space_threshold > 0,
+                 "null_space_threshold > 0", self.null_space_threshold)
         _require(_finite(self.safety_distance) and self.safety_distance >= 0,
                  "safety_distance >= 0 [m]", self.safety_distance)
         _require(_finite(self.influence_distance)
@@ -172,11 +179,19 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
     lam2 = config.damping * config.damping
     mu = config.smoothing
     H = J.T @ J
-    H.flat[::n + 1] += lam2 + mu
-    # f = -(Jᵀ v + λ² k_p (q_nom − q) + μ q̇_prev)
-    f = (lam2 * config.posture_gain) * (q - q_nominal)
-    f -= J.T @ v
+    # f = -(Jᵀ v + μ q̇_prev + β N² q̇_p)
+    f = -(J.T @ v)
     f -= mu * qdot_prev
+    beta = config.posture_weight
+    if beta > 0:
+        eps = config.null_space_threshold
+        shifted = H.copy()
+        shifted.flat[::n + 1] += eps
+        N = eps * np.linalg.inv(shifted)  # damped null-space projector (symmetric)
+        N2 = beta * (N @ N)
+        f -= N2 @ (config.posture_gain * (q_nominal - q))
+        H += N2
+    H.flat[::n + 1] += lam2 + mu
     cap = 1.0 / dt if dt > 0 else math.inf
     lower, upper = joint_velocity_bounds(q, q_min, q_max, qdot_max,
                                          min(config.joint_limit_rate, cap))

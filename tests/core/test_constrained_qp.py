@@ -32,11 +32,17 @@ def test_cost_terms_match_the_formula():
     x = _problem(rng)
     p = build_qp(cfg, **x)
     lam2, mu, kp = cfg.damping ** 2, cfg.smoothing, cfg.posture_gain
+    beta, eps = cfg.posture_weight, cfg.null_space_threshold
     n = x["q"].size
-    np.testing.assert_allclose(p.H, x["J"].T @ x["J"] + (lam2 + mu) * np.eye(n))
-    expected_f = -(x["J"].T @ x["v"] + lam2 * kp * (x["q_nominal"] - x["q"])
-                   + mu * x["qdot_prev"])
-    np.testing.assert_allclose(p.f, expected_f)
+    JtJ = x["J"].T @ x["J"]
+    # The damped null-space projector from an eigendecomposition (independent of the
+    # code's inverse): eps / (sigma² + eps) per eigen-direction.
+    s2, V = np.linalg.eigh(JtJ)
+    N = V @ np.diag(eps / (s2 + eps)) @ V.T
+    np.testing.assert_allclose(p.H, JtJ + (lam2 + mu) * np.eye(n) + beta * N @ N, atol=1e-12)
+    expected_f = -(x["J"].T @ x["v"] + mu * x["qdot_prev"]
+                   + beta * N @ N @ (kp * (x["q_nominal"] - x["q"])))
+    np.testing.assert_allclose(p.f, expected_f, atol=1e-12)
     # Rows: n joint bounds, then the pairs below the influence distance.
     near = x["pair_distance"] < cfg.influence_distance
     np.testing.assert_array_equal(p.A, x["pair_gradient"][near])
@@ -81,6 +87,24 @@ def test_solution_equals_a_general_solver_with_active_constraints():
         # The constraints hold.
         assert (step.qdot >= p.lower[:n] - 1e-8).all() and (step.qdot <= p.upper[:n] + 1e-8).all()
         assert (p.A @ step.qdot >= p.lower[n:] - 1e-8).all()
+
+
+def test_posture_acts_in_the_free_directions_only():
+    """With more joints than task rows the posture term moves the free directions towards
+    k_p (q_nom - q) and leaves the task rows' solution (almost) alone."""
+    rng = np.random.default_rng(6)
+    n, m = 8, 5
+    cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, posture_weight=1.0,
+                              null_space_threshold=0.01)
+    J = rng.normal(size=(m, n))
+    x = _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
+                 q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
+                 pair_gradient=np.zeros((1, n)))
+    step = solve_qp(build_qp(cfg, **x))
+    np.testing.assert_allclose(J @ step.qdot, x["v"], atol=1e-3)  # tasks still met
+    null = np.linalg.svd(J)[2][m:]  # (n - m, n) basis of J's null space
+    target = cfg.posture_gain * (x["q_nominal"] - x["q"])
+    np.testing.assert_allclose(null @ step.qdot, null @ target, atol=1e-6)
 
 
 def test_unconstrained_solution_is_the_regularised_least_squares():
