@@ -68,6 +68,17 @@ def test_joint_limit_damper_and_unbounded_joints():
     assert not np.isnan(np.concatenate([lower, upper])).any()
 
 
+def _reference_solution(p, n):
+    """The QP solved by scipy's SLSQP (a general NLP solver)."""
+    H, f, A, lower = p.H, p.f, p.A, p.lower
+    cons = [{"type": "ineq", "fun": lambda z, i=i: A[i] @ z - lower[n + i],
+             "jac": lambda z, i=i: A[i]} for i in range(A.shape[0])]
+    return minimize(lambda z: 0.5 * z @ H @ z + f @ z, np.zeros(n),
+                    jac=lambda z: H @ z + f, method="SLSQP",
+                    bounds=list(zip(lower[:n], p.upper[:n], strict=True)),
+                    constraints=cons, options={"ftol": 1e-14, "maxiter": 500})
+
+
 def test_solution_equals_a_general_solver_with_active_constraints():
     rng = np.random.default_rng(1)
     cfg = ConstrainedQpConfig()
@@ -77,12 +88,7 @@ def test_solution_equals_a_general_solver_with_active_constraints():
         step = solve_qp(p)
         assert not step.failed and not step.softened
         n = x["q"].size
-        cons = [{"type": "ineq", "fun": lambda z, i=i: p.A[i] @ z - p.lower[n + i],
-                 "jac": lambda z, i=i: p.A[i]} for i in range(p.A.shape[0])]
-        ref = minimize(lambda z: 0.5 * z @ p.H @ z + p.f @ z, np.zeros(n),
-                       jac=lambda z: p.H @ z + p.f, method="SLSQP",
-                       bounds=list(zip(p.lower[:n], p.upper[:n], strict=True)),
-                       constraints=cons, options={"ftol": 1e-14, "maxiter": 500})
+        ref = _reference_solution(p, n)
         np.testing.assert_allclose(step.qdot, ref.x, atol=1e-5)
         # The constraints hold.
         assert (step.qdot >= p.lower[:n] - 1e-8).all() and (step.qdot <= p.upper[:n] + 1e-8).all()
