@@ -42,6 +42,8 @@ from typing import NamedTuple
 import daqp
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dpotrs as _dpotrs
 
 from cclik_drake.exceptions import ConfigError
 
@@ -53,6 +55,18 @@ __all__ = [
     "joint_velocity_bounds",
     "solve_qp",
 ]
+
+_IDENTITY: dict[int, NDArray[np.float64]] = {}
+
+
+def _eye(n: int) -> NDArray[np.float64]:
+    """A cached read-only n × n identity (the right-hand side of the projector's solve)."""
+    eye = _IDENTITY.get(n)
+    if eye is None:
+        eye = _IDENTITY[n] = np.eye(n)
+        eye.setflags(write=False)
+    return eye
+
 
 # DAQP constraint type (``sense``) of a soft inequality (0 is an ordinary one).
 _SOFT = 8
@@ -187,7 +201,10 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
         eps = config.null_space_threshold
         shifted = H.copy()
         shifted.flat[::n + 1] += eps
-        N = eps * np.linalg.inv(shifted)  # damped null-space projector (symmetric)
+        factor, info = _dpotrf(shifted)
+        if info != 0:  # JᵀJ + ε I is positive definite; this guards against NaN input
+            raise np.linalg.LinAlgError(f"JᵀJ + eps I not positive definite (info {info})")
+        N = eps * _dpotrs(factor, _eye(n))[0]  # damped null-space projector (symmetric)
         N2 = beta * (N @ N)
         f -= N2 @ (config.posture_gain * (q_nominal - q))
         H += N2

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, State
 
-from cclik_drake.core.constrained_qp import build_qp, solve_qp
+from cclik_drake.core.constrained_qp import QpStep, build_qp, solve_qp
 from cclik_drake.core.methods import (
     METHOD_NAMES,
     MethodConfig,
@@ -346,13 +346,16 @@ class ConstrainedClik(JointPositionController):
             position_ok, ok = finite
             error = np.where(np.repeat(position_ok, 3), error, 0.0)
             x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
-        problem = build_qp(
-            self._method.constrained_qp, J=tasks.J, v=x_dot_ref + self._gains * error, q=q,
-            q_min=self._q_lower, q_max=self._q_upper, q_nominal=self._q_initial,
-            qdot_prev=context.get_discrete_state(self._qdot_index).get_value(),
-            qdot_max=self._qdot_max, pair_distance=pairs.distance[pairs.active],
-            pair_gradient=pairs.gradient, dt=self._dt)
-        step = solve_qp(problem)
+        try:
+            problem = build_qp(
+                self._method.constrained_qp, J=tasks.J, v=x_dot_ref + self._gains * error,
+                q=q, q_min=self._q_lower, q_max=self._q_upper, q_nominal=self._q_initial,
+                qdot_prev=context.get_discrete_state(self._qdot_index).get_value(),
+                qdot_max=self._qdot_max, pair_distance=pairs.distance[pairs.active],
+                pair_gradient=pairs.gradient, dt=self._dt)
+            step = solve_qp(problem)
+        except np.linalg.LinAlgError:  # only from non-finite kinematics
+            step = QpStep(qdot=np.full(self._n, np.nan), softened=False, failed=True)
         qdot = step.qdot
         if not np.isfinite(qdot).all():
             self._log.warning("constrained_qp: non-finite step at t=%.4f; commanding zero "
