@@ -69,7 +69,7 @@ def _final_distances(clik, q):
 
 
 @pytest.mark.parametrize("num_tasks", [8, 4])
-@pytest.mark.parametrize("method", ["clik", "hybrid"])
+@pytest.mark.parametrize("method", ["clik", "hybrid", "constrained_qp"])
 def test_reachable_static_target_is_tracked(method, num_tasks):
     """Over- (24 rows) and under-constrained (12 rows) stacks converge to < 1 mm."""
     clik = _clik(method, num_tasks)
@@ -97,7 +97,7 @@ def test_plain_clik_drives_the_hand_into_the_torso():
     assert data["pair_distance"][:, pair].min() < -0.01
 
 
-@pytest.mark.parametrize("method", ["weighting", "hybrid"])
+@pytest.mark.parametrize("method", ["weighting", "hybrid", "constrained_qp"])
 def test_constrained_methods_keep_every_pair_apart(method):
     clik = _clik(method)
     targets = _neutral_targets(clik)
@@ -188,6 +188,23 @@ def test_arm_reaching_through_a_fixed_box(method, stops):
         assert d_env >= 0.0
     else:
         assert d_env < -0.01
+
+
+def test_constrained_qp_keeps_its_safety_distance_and_limits():
+    """The QP step holds every pair beyond d_s (less the linearisation's sub-millimetre
+    slack) against a reference inside the chest, and commands within the speed limits."""
+    clik = _clik("constrained_qp")
+    cfg = clik.config.method.constrained_qp
+    targets = _neutral_targets(clik)
+    targets[clik.task_names.index("left_wrist")] = INSIDE_CHEST
+    targets[clik.task_names.index("right_wrist")] = INSIDE_CHEST + [0.0, -0.05, 0.0]
+    data, q_final = _run_static(clik, targets, 2.0)
+    assert data["pair_distance"].min() > cfg.safety_distance - 1e-3
+    assert np.all(data["weights"] == 1.0)
+    q = data["commanded_position"]
+    speed = np.abs(np.diff(q, axis=0)) / clik.period
+    assert np.all(speed <= clik.robot.v_limit * (1 + 1e-9))
+    assert data["counters"][-1, 2] == 0  # the QP never failed
 
 
 def test_bad_config_is_rejected():

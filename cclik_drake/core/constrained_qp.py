@@ -93,13 +93,13 @@ class ConstrainedQpConfig:
     smoothing: float = 0.002
     # Gain k_p of the posture velocity k_p (q_nom - q) [1/s]; q_nom is the controller's
     # initial (settled) pose.
-    posture_gain: float = 2.0
+    posture_gain: float = 3.0
     # Weight beta of the posture term, which acts only in the directions the tasks leave
     # (nearly) free: beta ||N (q̇ - k_p (q_nom - q))||² with the damped null-space
     # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off.
     posture_weight: float = 0.01
     # eps of N: directions of JᵀJ with eigenvalues well below it count as free [m²/rad²].
-    null_space_threshold: float = 0.01
+    null_space_threshold: float = 1e-5
     # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
     joint_limit_rate: float = 50.0
     # Safety distance d_s every checked pair is kept beyond [m] (the linearisation and

@@ -32,7 +32,8 @@ from cclik_drake.runner import make_scenario_reference, robot_dimensions, run_sc
 from cclik_drake.scenario import Scenario
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
 
-METHODS = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid")
+METHODS = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid",
+           "constrained_qp")
 COLLISION_FREE = ("weighting", "virtual_surface", "hybrid")  # keep apart when starting apart
 OUTPUTS = ("commanded_position", "commanded_velocity", "desired_state", "pair_distance",
            "weights", "task_error", "counters")
