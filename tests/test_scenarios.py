@@ -14,7 +14,7 @@ from pydrake.geometry import Meshcat
 
 from cclik_drake import diagram_render
 from cclik_drake.cli import main
-from cclik_drake.core.methods import METHOD_NAMES
+from cclik_drake.core.methods import PAPER_METHOD_NAMES
 from cclik_drake.diagram_builder import build_scenario_diagram
 from cclik_drake.diagram_render import (
     DIAGRAMS_DIR,
@@ -85,7 +85,8 @@ def test_paper_experiments_cover_clips_tasks_and_methods():
               for s in scenarios.values()}
     motions = {"motions:cmu/05_02_dance_expressive_arms_pirouette.bvh",
                "motions:cmu/02_05_punch_strike.bvh"}
-    assert combos == {(m, n, method) for m in motions for n in (8, 4) for method in METHOD_NAMES}
+    assert combos == {(m, n, method) for m in motions for n in (8, 4)
+                      for method in PAPER_METHOD_NAMES}
     assert len(scenarios) == len(combos)
     for name, scenario in scenarios.items():
         # Names say what runs: <Clip><tasks><Method>; the merged anchors keep the paper's

@@ -37,7 +37,9 @@ from cclik_drake.core.virtual_surface import VirtualSurfacePairs, virtual_surfac
 from cclik_drake.exceptions import ConfigError
 
 __all__ = [
+    "DEFAULT_METHOD",
     "METHOD_NAMES",
+    "PAPER_METHOD_NAMES",
     "ClikConfig",
     "GradientProjectionConfig",
     "MethodConfig",
@@ -55,8 +57,10 @@ _logger = logging.getLogger(__name__)
 DELTA_RULES = ("gradient_change", "predicted_motion")
 """Valid ``WeightingConfig.delta_rule`` values (see the field's comment)."""
 
-METHOD_NAMES = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid",
-                "constrained_qp")
+PAPER_METHOD_NAMES = ("clik", "weighting", "gradient_projection", "virtual_surface", "hybrid")
+"""The paper's methods (and baselines), reproduced under their names."""
+
+METHOD_NAMES = (*PAPER_METHOD_NAMES, "constrained_qp")
 
 DEFAULT_METHOD = "constrained_qp"
 """The method of every command and scenario that names none (``docs/constrained_qp.md``)."""
