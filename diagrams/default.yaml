@@ -3,14 +3,14 @@
 # files. Run with `cclik-drake scenario run diagrams/default.yaml --name DefaultMotion`;
 # Meshcat opens at the printed URL. Renderings: diagrams/default__<Name>.svg.
 
-# Hybrid method with all eight descriptors; the commanded joint positions drive the
-# simulated robot's PD joint servos (a discrete MultibodyPlant, gains from the SDF's
-# drake:controller_gains) and the simulated robot is shown in Meshcat.
+# The default method (constrained_qp) with all eight descriptors; the commanded joint
+# positions drive the simulated robot's PD joint servos (a discrete MultibodyPlant, gains
+# from the SDF's drake:controller_gains) and the simulated robot is shown in Meshcat.
 DefaultMotion:
   motion: default
   clik:
     num_tasks: 8
-    method: {name: hybrid}
+    method: {name: constrained_qp}
   servo:
     enabled: true
   visualization:
@@ -22,7 +22,7 @@ DefaultMotionFeedback:
   motion: default
   clik:
     num_tasks: 8
-    method: {name: hybrid}
+    method: {name: constrained_qp}
     feedback_from_measured: true
   servo:
     enabled: true

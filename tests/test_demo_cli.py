@@ -9,7 +9,7 @@ from cclik_drake.cli import demo
 from cclik_drake.run_record import RunRecord
 
 PLOTS = ("min_distance.png", "joint_limits.png", "rms_by_method.png",
-         "task_deviation_hybrid.png", "task_deviation_clik_no_constraints.png")
+         "task_deviation_constrained_qp.png", "task_deviation_clik_no_constraints.png")
 
 
 def test_demo_is_registered():
@@ -24,12 +24,12 @@ def test_demo_writes_runs_plots_and_replay(tmp_path, capsys):
     assert cli.main(["demo", "--out", str(out), "--duration", "1.5"]) == 0
     printed = capsys.readouterr().out
     assert "Meshcat: http" in printed
-    assert "Method 'hybrid'" in printed and "Method 'clik'" in printed
+    assert "Method 'constrained_qp'" in printed and "Method 'clik'" in printed
     assert str(out / "replay.html") in printed
     for name in ("RUN.npz", "RUN_clik.npz", "replay.html", *PLOTS):
         assert (out / name).is_file(), name
     record = RunRecord.load(out / "RUN.npz")
-    assert record.method == "hybrid"
+    assert record.method == "constrained_qp"
     assert record.q_measured is not None and record.q_measured.shape == record.q.shape
     assert record.duration == pytest.approx(1.5, abs=0.01)
     assert RunRecord.load(out / "RUN_clik.npz").method == "clik"
