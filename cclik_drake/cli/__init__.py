@@ -18,7 +18,8 @@ from cclik_drake.exceptions import CclikError
 
 # Subcommand modules, in the order shown by --help. A module that is not present yet
 # is skipped, so the CLI grows one subcommand at a time.
-_SUBCOMMANDS = ("view", "retarget", "demo", "scenario", "report", "bench", "stream", "send")
+_SUBCOMMANDS = ("view", "retarget", "demo", "scenario", "report", "bench", "batch", "stream",
+                "send")
 
 
 def build_parser() -> argparse.ArgumentParser:
