@@ -60,7 +60,7 @@ def _folder_clips(folder: Path, skip: Path | None) -> list[Path]:
             path = here / name
             if name.startswith(".") or path.suffix.lower() not in FOLDER_EXTENSIONS:
                 continue
-            if is_character_file(path):
+            if is_character_file(path) or not path.is_file():  # e.g. a named pipe
                 continue
             found.append(path)
     return found

@@ -179,6 +179,9 @@ def run_batch(options: BatchOptions) -> BatchResult:
             continue
         todo.append((clip, sha))
     manifest.write()
+    # Longest first (file size as the proxy): the last clips to finish are then short
+    # ones, so the slots idle less at the end of the batch.
+    todo.sort(key=lambda item: _size(item[0].path), reverse=True)
 
     from tqdm import tqdm
 
@@ -280,6 +283,13 @@ def run_batch(options: BatchOptions) -> BatchResult:
                          interrupted=interrupted, elapsed_s=elapsed, backend=backend,
                          timings=timings)
     return result
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 def _raise_interrupt(signum, frame) -> None:

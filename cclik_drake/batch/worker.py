@@ -114,7 +114,11 @@ def retarget_clip(job: dict[str, Any]) -> dict[str, Any]:
             del run
         result["status"] = "done"
     except Exception as exc:  # noqa: BLE001 - a failing clip is recorded, never fatal
-        result.update(status="failed", error=one_line_error(exc))
+        error = one_line_error(exc)
+        if job.get("payload"):  # name the clip, not its copy in the task's scratch folder
+            error = re.sub(r"\S*/cclik-batch-[^/\s]+/", str(Path(job["path"]).parent) + "/",
+                           error)
+        result.update(status="failed", error=error)
     result["wall_time_s"] = time.perf_counter() - started
     return result
 
