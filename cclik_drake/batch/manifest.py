@@ -64,6 +64,8 @@ class Manifest:
         self.path = Path(out) / MANIFEST_NAME
         self.header = dict(header)
         self.entries: dict[str, dict[str, Any]] = {}
+        # Encoded JSON of each entry, reused by write() until the entry is updated.
+        self._encoded: dict[str, str] = {}
 
     def load(self) -> None:
         """Read the existing manifest, if any (its entries are kept and updated).
@@ -95,17 +97,28 @@ class Manifest:
 
     def update(self, entry: dict[str, Any]) -> None:
         """Set one clip's entry and rewrite the file atomically."""
-        self.entries[entry["input"]] = entry
+        self.entries[entry["input"]] = _json_safe(entry)
+        self._encoded.pop(entry["input"], None)
         self.write()
 
     def write(self) -> None:
-        """Rewrite ``manifest.json`` atomically (entries sorted by input)."""
-        data = {"format": MANIFEST_FORMAT, **self.header,
-                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "counts": self.counts(),
-                "clips": [self.entries[k] for k in sorted(self.entries)]}
-        atomic_write_text(self.path, json.dumps(_json_safe(data), indent=1,
-                                                allow_nan=False) + "\n")
+        """Rewrite ``manifest.json`` atomically (entries sorted by input).
+
+        One entry per line, encoded by json's C encoder (no ``indent``, which falls back
+        to the pure-Python one): the rewrite after every clip stays cheap for thousands
+        of clips.
+        """
+        head = {"format": MANIFEST_FORMAT, **_json_safe(self.header),
+                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "counts": self.counts()}
+        dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
+        lines = []
+        for key in sorted(self.entries):
+            line = self._encoded.get(key)
+            if line is None:
+                line = self._encoded[key] = dumps(self.entries[key])
+            lines.append(line)
+        text = dumps(head)[:-1] + ',"clips":[\n' + ",\n".join(lines) + "\n]}\n"
+        atomic_write_text(self.path, text)
 
     def counts(self, keys: Iterable[str] | None = None) -> dict[str, int]:
         """Clips per status (of ``keys``, default all entries)."""

@@ -9,6 +9,7 @@ results (or, with ``--gather``, output files) at once.
 
 from __future__ import annotations
 
+import socket
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -31,10 +32,24 @@ def import_ray():
     return ray
 
 
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """Fail fast on a ``HOST:PORT`` nobody listens on (``ray.init`` retries for minutes)."""
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return  # "auto", "local" or a form Ray resolves itself
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConfigError(f"--ray {address}: cannot connect to the Ray cluster: "
+                          f"{exc.strerror or exc}") from None
+
+
 def _connect(ray, address: str) -> bool:
     """Connect to ``address``; True when this call initialised Ray (so must shut it down)."""
     if ray.is_initialized():
         return False
+    _check_reachable(address)
     try:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR",
                  configure_logging=True)

@@ -57,6 +57,7 @@ class LocalRayCluster:
         for key, value in _cluster_env().items():
             self._saved_env[key] = os.environ.get(key)
             os.environ[key] = value
+        _reset_ray_auth_state()
         return self.address
 
     def __exit__(self, *exc) -> None:
@@ -75,6 +76,7 @@ class LocalRayCluster:
             else:
                 os.environ[key] = value
         self._saved_env.clear()
+        _reset_ray_auth_state()
         if self._scratch is not None:
             self._scratch.cleanup()
             self._scratch = None
@@ -84,6 +86,17 @@ def _cluster_env() -> dict[str, str]:
     # Ray >= 2.5x requires a token unless disabled; this head serves one test on one
     # machine, so the token set-up (a file shared by every node) is skipped.
     return {"RAY_AUTH_MODE": "disabled", "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def _reset_ray_auth_state() -> None:
+    """Make an already imported Ray re-read RAY_AUTH_MODE (it caches the mode)."""
+    if "ray" not in sys.modules:
+        return
+    try:  # Ray's own test clusters do the same after setting the variable
+        from ray._private.authentication_test_utils import reset_auth_token_state
+    except ImportError:  # older Ray: no token authentication, nothing cached
+        return
+    reset_auth_token_state()
 
 
 def _serve(num_cpus: int, temp_dir: str) -> None:

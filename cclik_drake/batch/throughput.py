@@ -95,10 +95,11 @@ def _manifest_write_s(entries: int = 2500) -> float:
                 "settings": {"method": "hybrid", "tasks": list(range(8))},
                 "status": "done", "outputs": [f"clip{k:05d}.npz"], "frames": 2000,
                 "wall_time_s": 12.3, "rms_deviation_m": 0.01, "min_clearance_m": 0.02}
+        manifest.write()
         started = time.perf_counter()
-        for _ in range(3):
-            manifest.write()
-        return (time.perf_counter() - started) / 3
+        for k in range(5):  # as in a batch: one entry changed, then the rewrite
+            manifest.update(dict(manifest.entries[f"clip{k:05d}.bvh"], wall_time_s=1.0))
+        return (time.perf_counter() - started) / 5
 
 
 def measure(motions: Path, *, end: float | None = None, pattern: str | None = None,
@@ -141,7 +142,8 @@ def measure(motions: Path, *, end: float | None = None, pattern: str | None = No
         run["scaling_efficiency"] = (run["motion_s_per_s"] / one["motion_s_per_s"]) \
             / run["slots"]
     per_clip = one["per_clip"]
-    if len({round(c["motion_s"], 3) for c in per_clip}) >= 2:
+    lengths = [c["motion_s"] for c in per_clip]
+    if len(lengths) >= 3 and np.ptp(lengths) > 0.5 * np.mean(lengths):  # a meaningful fit
         slope, intercept = np.polyfit([c["motion_s"] for c in per_clip],
                                       [c["wall_s"] for c in per_clip], 1)
         data["cost_model"] = {"fixed_s_per_clip": float(intercept),
