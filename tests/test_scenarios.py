@@ -19,18 +19,20 @@ from cclik_drake.diagram_builder import build_scenario_diagram
 from cclik_drake.diagram_render import (
     DIAGRAMS_DIR,
     check_renderings,
+    drake_version,
     expected_renderings,
     normalize_graphviz,
     render_scenarios,
+    rendered_drake_version,
     shipped_scenario_files,
     synthetic_reference,
 )
 from cclik_drake.exceptions import InputFileError
 from cclik_drake.model import load_robot_model
-from cclik_drake.paths import PROJECT_ROOT
+from cclik_drake.paths import DATA_ROOT, DEFAULT_MODEL_PATH, PROJECT_ROOT, resolve_data_path
 from cclik_drake.run_record import RunRecord
 from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
-from cclik_drake.scenario import Scenario, load_scenario, load_scenarios
+from cclik_drake.scenario import Scenario, load_scenario, load_scenarios, resolve_model_path
 
 TEST_SCENARIOS = PROJECT_ROOT / "tests" / "scenarios_test.yaml"
 PAPER = DIAGRAMS_DIR / "paper_experiments.yaml"
@@ -211,6 +213,29 @@ def test_scenario_list(capsys):
     assert "method=hybrid" in out[4] and "tasks=8" in out[4]
 
 
+def test_relative_shipped_paths_resolve_from_any_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert resolve_data_path("diagrams/default.yaml") == DATA_ROOT / "diagrams/default.yaml"
+    assert resolve_model_path("models/sdf/asimo.sdf") == DEFAULT_MODEL_PATH
+    assert resolve_data_path("no/such.yaml") == Path("no/such.yaml")  # reported by its user
+    assert main(["scenario", "list", "diagrams/default.yaml"]) == 0
+    assert capsys.readouterr().out.startswith("DefaultMotion ")
+    # A file of that name in the working folder comes first.
+    (tmp_path / "diagrams").mkdir()
+    (tmp_path / "diagrams" / "default.yaml").write_text("Mine:\n  duration: 0.1\n")
+    assert resolve_data_path("diagrams/default.yaml") == Path("diagrams/default.yaml")
+    assert main(["scenario", "list", "diagrams/default.yaml"]) == 0
+    assert capsys.readouterr().out.startswith("Mine ")
+
+
+def test_render_without_a_checkout_asks_for_a_folder(tmp_path, monkeypatch, capsys):
+    # An installed package has scenario files but no diagrams/ of renderings to write to.
+    monkeypatch.setattr(diagram_render, "DIAGRAMS_DIR", tmp_path / "diagrams")
+    assert main(["scenario", "render", "--check"]) == 2
+    err = capsys.readouterr().err
+    assert "--dir" in err and len(err.strip().splitlines()) == 1
+
+
 def test_scenario_run_writes_record(tmp_path, capsys):
     out = tmp_path / "RUN.npz"
     assert main(["scenario", "run", str(TEST_SCENARIOS), "--name", "Defaults",
@@ -249,6 +274,10 @@ def test_renderings_are_current(expected):
 
     On failure run ``cclik-drake scenario render`` and commit diagrams/.
     """
+    rendered, running = rendered_drake_version(DIAGRAMS_DIR), drake_version()
+    if rendered != running:
+        pytest.skip(f"diagrams/ is rendered with drake {rendered}, this is drake {running} "
+                    f"(Drake's own systems have other ports): checked with drake {rendered}")
     report = check_renderings(DIAGRAMS_DIR, expected=expected)
     assert report.current, (f"stale {report.stale}, missing {report.missing}, orphaned "
                             f"{report.orphaned}: run `cclik-drake scenario render`")
@@ -293,6 +322,7 @@ def test_render_writes_then_check_passes(tmp_path, capsys):
     assert main(["scenario", "render", "--dir", str(folder)]) == 0
     out = capsys.readouterr().out
     assert "default__DefaultMotion.dot" in out
+    assert rendered_drake_version(folder) == drake_version() != "unknown"
     if shutil.which("dot"):
         assert (folder / "default__DefaultMotion.svg").is_file()
         assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 0
@@ -304,6 +334,12 @@ def test_render_writes_then_check_passes(tmp_path, capsys):
     assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 1
     out = capsys.readouterr().out
     assert "stale: default__DefaultMotion.dot" in out and "orphaned: default__Removed.dot" in out
+    # Renderings of another drake are named as such.
+    for path in folder.glob("*.dot"):
+        path.write_text(path.read_text().replace(f"drake {drake_version()}.", "drake 0.0.1."))
+    assert main(["scenario", "render", "--check", "--dir", str(folder)]) == 1
+    out = capsys.readouterr().out
+    assert f"rendered with drake 0.0.1, this is drake {drake_version()}" in out
     assert main(["scenario", "render", "--dir", str(folder)]) == 0
     assert not (folder / "default__Removed.dot").exists()
     assert "// edited" not in dot.read_text()

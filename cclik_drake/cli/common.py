@@ -10,7 +10,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cclik_drake.core.methods import DEFAULT_METHOD
 from cclik_drake.exceptions import ConfigError
+from cclik_drake.paths import resolve_data_path
 from cclik_drake.scenario import (
     MultipleScenariosError,
     Scenario,
@@ -32,7 +34,7 @@ __all__ = [
 
 
 def add_controller_options(parser: argparse.ArgumentParser, *,
-                           default_method: str = "hybrid",
+                           default_method: str = DEFAULT_METHOD,
                            methods: Sequence[str] = ALL_METHOD_NAMES) -> None:
     """Register ``--method``, ``--tasks`` and ``--rate`` (all default None: not given).
 
@@ -67,7 +69,8 @@ def apply_controller_options(args: argparse.Namespace, clik: ConstrainedClikConf
         clik.rate = args.rate
 
 
-def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "hybrid") -> None:
+def add_run_options(parser: argparse.ArgumentParser, *,
+                    default_method: str = DEFAULT_METHOD) -> None:
     """Register the options that select model, method, task set, rate, slice and servo."""
     add_controller_options(parser, default_method=default_method)
     parser.add_argument("--start", type=float, default=None, metavar="SECONDS",
@@ -101,7 +104,7 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
     """Build the scenario: the file given by --scenario (or defaults), then the flags."""
     if args.scenario:
         try:
-            scenario = load_scenario(args.scenario, args.scenario_name)
+            scenario = load_scenario(resolve_data_path(args.scenario), args.scenario_name)
         except MultipleScenariosError as exc:
             raise MultipleScenariosError(exc.path, exc.names,
                                          how="with --scenario-name NAME") from None
