@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from cclik_drake.core.methods import METHOD_NAMES
+from cclik_drake.core.methods import DEFAULT_METHOD, METHOD_NAMES
 from cclik_drake.paths import motions_dir
 from cclik_drake.run_record import format_summary, summarize
 from cclik_drake.runner import run_scenario
@@ -22,7 +22,7 @@ def main() -> int:
     parser.add_argument("bvh", nargs="?", default=str(default_clip),
                         help=f"BVH file (default {default_clip})")
     parser.add_argument("--out", default="RUN.npz", help="output RUN.npz")
-    parser.add_argument("--method", choices=METHOD_NAMES, default="hybrid")
+    parser.add_argument("--method", choices=METHOD_NAMES, default=DEFAULT_METHOD)
     parser.add_argument("--tasks", type=int, choices=(4, 8), default=8)
     parser.add_argument("--duration", type=float, default=-1.0,
                         help="simulate at most this long [s] (default: the whole clip)")

@@ -31,7 +31,7 @@ def test_retarget_bvh(tmp_path, shared_motions):
     run = tmp_path / "RUN.npz"
     clip = shared_motions / "cmu" / "02_05_punch_strike.bvh"
     out = _run("retarget_bvh.py", str(clip), "--out", str(run), "--duration", "0.3")
-    assert "Method 'hybrid'" in out
+    assert "Method 'constrained_qp'" in out
     record = RunRecord.load(run)
     assert record.duration == pytest.approx(0.3, abs=0.01)
     assert "02_05_punch_strike" in record.motion_path

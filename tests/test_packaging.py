@@ -93,7 +93,7 @@ def test_retarget_and_demo_run_from_an_empty_folder(installed, tmp_path):
     printed = _run([exe, "retarget", "default", "--out", "X.npz"], cwd=work, env=env)
     assert "wrote X.npz" in printed
     record = RunRecord.load(work / "X.npz")
-    assert record.method == "hybrid"
+    assert record.method == "constrained_qp"  # the default method
     assert record.duration == pytest.approx(12.0, abs=0.01)  # the whole embedded motion
     assert np.all(np.isfinite(record.q)) and record.q.shape[0] == record.t.size
     assert np.all(record.q >= record.q_lower - 1e-9) and np.all(record.q <= record.q_upper + 1e-9)
@@ -102,10 +102,10 @@ def test_retarget_and_demo_run_from_an_empty_folder(installed, tmp_path):
 
     # --duration keeps the demo (two methods with servos) short; the path is the same.
     printed = _run([exe, "demo", "--no-meshcat", "--duration", "2"], cwd=work, env=env)
-    assert "Method 'hybrid'" in printed and "Method 'clik'" in printed
+    assert "Method 'constrained_qp'" in printed and "Method 'clik'" in printed
     out = work / "demo_output"
     run, clik = RunRecord.load(out / "RUN.npz"), RunRecord.load(out / "RUN_clik.npz")
-    assert run.method == "hybrid" and clik.method == "clik"
+    assert run.method == "constrained_qp" and clik.method == "clik"
     assert run.q_measured is not None and np.all(np.isfinite(run.q_measured))
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) == 5, pngs

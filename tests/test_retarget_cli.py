@@ -76,7 +76,7 @@ def test_run_file_has_exactly_the_interface_keys(default_run):
         assert data["x"].shape == data["x_ref"].shape == (n, nt, 3)
         assert data["pair_distance"].shape == (n, npairs)
         assert data["step_time_s"].shape == (n,)
-        assert str(data["method"]) == "hybrid"
+        assert str(data["method"]) == "constrained_qp"  # the default method
         assert "|" in str(data["pair_names"][0])
     assert not list(default_run.parent.glob(".*tmp*"))  # no temp file left behind
 

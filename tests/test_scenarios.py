@@ -242,7 +242,7 @@ def test_scenario_run_writes_record(tmp_path, capsys):
     assert main(["scenario", "run", str(TEST_SCENARIOS), "--name", "Defaults",
                  "--duration", "0.2", "--out", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
-    assert "Defaults" in text and "Method 'hybrid'" in text and str(out) in text
+    assert "Defaults" in text and "Method 'constrained_qp'" in text and str(out) in text
     record = RunRecord.load(out)
     assert record.duration == pytest.approx(0.2, abs=0.01)
 
