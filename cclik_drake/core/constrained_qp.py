@@ -104,7 +104,7 @@ class ConstrainedQpConfig:
     joint_limit_rate: float = 50.0
     # Safety distance d_s every checked pair is kept beyond [m] (the linearisation and
     # the servos' lag eat into it; see docs/constrained_qp.md).
-    safety_distance: float = 0.006
+    safety_distance: float = 0.008
     # Pairs closer than this get a collision inequality [m]; farther ones could not bind
     # (their bound -collision_rate (d - d_s) is beyond any segment speed).
     influence_distance: float = 0.06
