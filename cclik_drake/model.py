@@ -268,13 +268,15 @@ class RobotModel:
 
     @cached_property
     def q_lower(self) -> np.ndarray:
-        """Lower position limits, shape (14,) [m or rad]; ``-inf`` for ``torso_yaw``."""
+        """Lower position limits, shape (14,) [m or rad]; ``-inf`` for
+        ``torso_x``, ``torso_y`` and ``torso_yaw`` (unbounded)."""
         self._require_finalized("q_lower")
         return self._instance_array(self.plant.GetPositionLowerLimits())
 
     @cached_property
     def q_upper(self) -> np.ndarray:
-        """Upper position limits, shape (14,) [m or rad]; ``+inf`` for ``torso_yaw``."""
+        """Upper position limits, shape (14,) [m or rad]; ``+inf`` for
+        ``torso_x``, ``torso_y`` and ``torso_yaw`` (unbounded)."""
         self._require_finalized("q_upper")
         return self._instance_array(self.plant.GetPositionUpperLimits())
 

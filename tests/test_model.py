@@ -146,12 +146,13 @@ def test_shoulder_yaw_turns_about_the_upper_arm_axis(loaded):
         np.testing.assert_allclose(axis_W, u, atol=1e-9)
 
 
-def test_limits_finite_except_torso_yaw(loaded):
+def test_limits_finite_except_ground_plane_and_yaw(loaded):
+    """torso_x/y (clips that travel) and torso_yaw (full turns) are unbounded."""
     _, model, _ = loaded
-    yaw = model.position_index("torso_yaw")
+    unbounded = {model.position_index(n) for n in ("torso_x", "torso_y", "torso_yaw")}
     for k, name in enumerate(model.joint_names):
-        if k == yaw:
-            assert model.q_lower[k] == -math.inf and model.q_upper[k] == math.inf
+        if k in unbounded:
+            assert model.q_lower[k] == -math.inf and model.q_upper[k] == math.inf, name
             continue
         assert np.isfinite(model.q_lower[k]) and np.isfinite(model.q_upper[k]), name
         assert model.q_lower[k] < model.q_neutral[k] < model.q_upper[k], name

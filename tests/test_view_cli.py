@@ -63,3 +63,32 @@ def test_view_ctrl_c_exits_cleanly(monkeypatch):
     monkeypatch.delenv("CI", raising=False)
     monkeypatch.setattr(ModelVisualizer, "Run", interrupted)
     assert cli.main(["view"]) == 0
+
+
+def test_view_sliders_have_finite_ranges_for_unbounded_joints(monkeypatch):
+    """torso_x/y/yaw have no limits; their sliders still span a finite +-10 range.
+
+    Drake's JointSliders clip the model's limits to +-10 (m or rad); Meshcat clamps a
+    slider value to its range, which is how the range is read back here.
+    """
+    from pydrake.geometry import Meshcat
+
+    created = []
+
+    def recording_meshcat(*args, **kwargs):
+        created.append(Meshcat(*args, **kwargs))
+        return created[-1]
+
+    monkeypatch.setattr(view, "Meshcat", recording_meshcat)
+    monkeypatch.delenv("CI", raising=False)
+    assert cli.main(["view", "--no-wait"]) == 0
+    meshcat = created[0]
+    ranges = {}
+    for name in ("torso_x", "torso_y", "torso_yaw", "torso_z"):
+        meshcat.SetSliderValue(name, 1e9)
+        high = meshcat.GetSliderValue(name)
+        meshcat.SetSliderValue(name, -1e9)
+        ranges[name] = (meshcat.GetSliderValue(name), high)
+    for name in ("torso_x", "torso_y", "torso_yaw"):
+        assert ranges[name] == (-10.0, 10.0), name
+    assert ranges["torso_z"] == (-0.3, 0.3)  # a finite limit is the slider's range

@@ -42,6 +42,9 @@ def run(args: argparse.Namespace) -> int:
     Args:
         args: Parsed arguments with ``model`` (path or None), ``no_wait`` and ``frames``.
 
+    Joints without limits (``torso_x``, ``torso_y``, ``torso_yaw``) get Drake's default
+    slider range, +-10 m or rad (``JointSliders`` clips the model's limits to it).
+
     Returns:
         0 on success, including when interrupted with Ctrl-C.
 

@@ -99,3 +99,46 @@ def test_rejects_inverted_limits():
         joint_limit_gradient([0.0], [1.0], [-1.0])
     with pytest.raises(ConfigError, match="shape"):
         joint_limit_gradient([0.0, 0.0], [-1.0], [1.0])
+
+
+def test_unbounded_joints_get_no_gradient_no_weight_and_no_nan():
+    """Eqs 9-10 with unbounded joints (torso_x/y, yaw): H gets 0 from them, so w = 1.
+
+    Mixed finite / unbounded limits: the finite entries match central finite differences
+    of H summed over the finite joints only (the hand formula of [14]); the unbounded
+    ones are exactly 0, the limit of the two-sided formula as the range grows
+    (dH/dq = R^2 (2q - hi - lo) / (4 (hi - q)^2 (q - lo)^2) = 2q L^2 / (L^2 - q^2)^2 for
+    +-L limits, about 2q / L^2),
+    even far from the origin (a robot that walked 1 km).
+    """
+    q_min = np.array([-1.0, -np.inf, -0.3, -np.inf, -2.0])
+    q_max = np.array([1.5, np.inf, 0.3, np.inf, 0.5])
+    finite = np.isfinite(q_min)
+    q = np.array([0.7, 1000.0, -0.1, -1e12, -1.2])
+    grad = joint_limit_gradient(q, q_min, q_max)
+    assert np.all(np.isfinite(grad))
+    assert grad[1] == 0.0 and grad[3] == 0.0
+    h = 1e-6
+    for i in np.flatnonzero(finite):
+        e = np.zeros(5)
+        e[i] = h
+        fd = (_H((q + e)[finite], q_min[finite], q_max[finite])
+              - _H((q - e)[finite], q_min[finite], q_max[finite])) / (2 * h)
+        assert grad[i] == pytest.approx(fd, rel=1e-6)
+    assert joint_limit_potential(q, q_min, q_max) == pytest.approx(
+        _H(q[finite], q_min[finite], q_max[finite]))
+    # Hand computation for +-L limits: the gradient tends to the 0 used for inf.
+    for L in (1e2, 1e4, 1e6):
+        g = joint_limit_gradient([3.0], [-L], [L])[0]
+        assert g == pytest.approx(2 * 3.0 * L**2 / (L**2 - 9.0) ** 2, rel=1e-9)
+        assert 0.0 < g < 2.1 * 3.0 / L**2
+    # Eq 10: |dH/dq| = 0 never changes, so "moving toward" (>= 0) gives 1 + 0 = 1, with or
+    # without history, whatever the previous |gradient| was recorded as.
+    for prev in (None, np.abs(grad), np.zeros(5)):
+        w = joint_limit_weights(grad, prev)
+        assert w[1] == 1.0 and w[3] == 1.0
+        assert np.all(np.isfinite(w)) and np.all(w >= 1.0)
+    moved = q + np.array([0.05, 2.0, 0.0, 5.0, 0.0])
+    w = joint_limit_weights(joint_limit_gradient(moved, q_min, q_max), np.abs(grad))
+    assert w[1] == 1.0 and w[3] == 1.0
+    assert w[0] > 1.0  # the bounded joint moving toward its upper limit is weighted
