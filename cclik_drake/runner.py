@@ -88,7 +88,7 @@ def make_scenario_reference(scenario: Scenario, robot: RobotModel,
         joint_map=joint_map, cutoff_hz=ref.cutoff_hz,
         start=ref.start if ref.start >= 0 else None,
         end=ref.end if ref.end >= 0 else None,
-        align_heading=ref.align_heading)
+        align_heading=ref.align_heading, repair_jumps=ref.repair_jumps)
 
 
 def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory) -> np.ndarray:
@@ -164,7 +164,8 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
         bar.close()
     wall = time.perf_counter() - started
     record = _make_record(scenario, handles, context, model_path,
-                          motion_label or str(resolve_motion_path(scenario.motion)))
+                          motion_label or str(resolve_motion_path(scenario.motion)),
+                          reference)
     return ScenarioRun(record=record, handles=handles, simulator=simulator, wall_time_s=wall)
 
 
@@ -182,7 +183,7 @@ def _dedupe(times: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_path: Path,
-                 motion_path: str) -> RunRecord:
+                 motion_path: str, reference: ReferenceTrajectory) -> RunRecord:
     robot = handles.clik_robot
     nt = len(handles.clik.task_names)
     t, q = _dedupe(*_log_data(handles, context, "q"))
@@ -199,6 +200,9 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
     params["resolved_model_path"] = str(model_path)
     params["task_names"] = list(handles.clik.task_names)
     params["controller_period_s"] = handles.clik.period
+    if reference.cleanup is not None:
+        # leading_frames_dropped, leading_time_dropped_s, motion_jumps (docs/motion_cleanup.md)
+        params.update(reference.cleanup.to_params())
     extra = {}
     if handles.servo_robot is not None:
         n = robot.plant.num_positions()

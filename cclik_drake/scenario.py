@@ -50,6 +50,9 @@ class ReferenceConfig:
     start: float = -1.0
     # Clip end time [s]; negative means the clip's end.
     end: float = -1.0
+    # Drop leading frames no human motion connects to the rest (a bind pose) and re-base /
+    # blend jumps in the middle of the clip (docs/motion_cleanup.md).
+    repair_jumps: bool = True
     # Time the CLIK may settle on the first reference frame before the clip plays [s]
     # (the settled pose is the initial pose; 0 starts from the model's neutral pose).
     settle_time: float = 1.0

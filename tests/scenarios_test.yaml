@@ -17,6 +17,7 @@ OneOfEverything:
   reference:
     cutoff_hz: 5.0
     align_heading: false
+    repair_jumps: false
     start: 1.0
     end: 4.0
     settle_time: 0.5

@@ -2,9 +2,11 @@
 
 Pipeline (paper section IV: "low pass filtered, interpolated, and scaled"): slice the clip
 in time -> descriptor positions of all eight descriptors (the scaling walks the whole
-chain) -> zero-phase low-pass filter -> scale to the robot -> keep the requested task
-descriptors -> interpolate with a C2 cubic spline (not-a-knot ends), whose derivative is
-the reference velocity, continuous everywhere.
+chain) -> drop leading frames no human motion connects to the rest and re-base / blend
+mid-clip jumps (:mod:`cclik_drake.motion.cleanup`, not in the paper) -> zero-phase
+low-pass filter -> scale to the robot -> keep the requested task descriptors ->
+interpolate with a C2 cubic spline (not-a-knot ends), whose derivative is the reference
+velocity, continuous everywhere.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from cclik_drake.exceptions import ConfigError
+from cclik_drake.motion.cleanup import MotionCleanup, clean_descriptor_motion
 from cclik_drake.motion.clip import MotionClip
 from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.motion.filtering import DEFAULT_CUTOFF_HZ, lowpass_zero_phase
@@ -39,6 +42,7 @@ class ReferenceTrajectory:
         velocity: ``position.derivative(1)`` [m/s].
         knot_times: (N,) times of the samples interpolated [s].
         knot_positions: (N, nt, 3) the filtered, scaled samples [m].
+        cleanup: Leading frames dropped and mid-clip jumps repaired (``None``: not run).
     """
 
     task_names: tuple[str, ...]
@@ -46,6 +50,7 @@ class ReferenceTrajectory:
     velocity: PiecewisePolynomial
     knot_times: np.ndarray | None = None
     knot_positions: np.ndarray | None = None
+    cleanup: MotionCleanup | None = None
 
     @property
     def num_tasks(self) -> int:
@@ -109,6 +114,7 @@ def make_reference_trajectory(
     end: float | None = None,
     time_offset: float = 0.0,
     align_heading: bool = True,
+    repair_jumps: bool = True,
 ) -> ReferenceTrajectory:
     """Turn a human clip into robot task-space reference trajectories.
 
@@ -122,6 +128,9 @@ def make_reference_trajectory(
         end: Last clip time to use [s] (``None``: the end).
         time_offset: Time [s] at which the trajectory starts (the first kept frame).
         align_heading: Turn the human about z so its initial facing is the robot's.
+        repair_jumps: Drop leading frames that no human motion connects to the rest and
+            re-base / blend mid-clip jumps (:mod:`cclik_drake.motion.cleanup`); the
+            trajectory then starts (at ``time_offset``) on the first kept frame.
 
     Returns:
         The reference; a single-frame clip gives a constant one over one frame time.
@@ -136,16 +145,25 @@ def make_reference_trajectory(
         raise ConfigError(f"task_names must be distinct names from {DESCRIPTORS}; got {names}")
     if not math.isfinite(time_offset):
         raise ConfigError(f"time_offset must be finite [s], got {time_offset}")
+    # Clip time of the first frame kept by the slice, for the times cleanup reports.
+    first = 0.0 if start is None else float(clip.times[np.argmax(clip.times >= start - 1e-9)])
     clip = clip.slice_time(start, end)
     if joint_map is None:
         joint_map = detect_joint_map(clip)
     human = descriptor_positions(clip, joint_map, DESCRIPTORS)
+    cleanup = None
+    if repair_jumps:
+        # Leading frames shorter than one filter period hold no motion the filter keeps.
+        human, cleanup = clean_descriptor_motion(
+            human, clip.frame_time, min_lead_time=1.0 / (cutoff_hz or DEFAULT_CUTOFF_HZ),
+            time_origin=first)
     if cutoff_hz is not None:
         human = lowpass_zero_phase(human, clip.frame_time, cutoff_hz)
     scaled = scale_to_robot(human, robot, align_heading=align_heading)
     kept = scaled[:, [DESCRIPTORS.index(n) for n in names], :]
-    times = time_offset + clip.times
-    samples = kept.reshape(clip.num_frames, -1).T  # (3 nt, N)
+    num_frames = kept.shape[0]
+    times = time_offset + clip.frame_time * np.arange(num_frames, dtype=np.float64)
+    samples = kept.reshape(num_frames, -1).T  # (3 nt, N)
     position = _interpolate(times, samples, clip.frame_time)
     kept.setflags(write=False)
     times.setflags(write=False)
@@ -155,4 +173,5 @@ def make_reference_trajectory(
         velocity=position.derivative(1),
         knot_times=times,
         knot_positions=kept,
+        cleanup=cleanup,
     )
