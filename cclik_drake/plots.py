@@ -28,6 +28,7 @@ from cclik_drake.run_record import RunRecord, summarize
 
 __all__ = [
     "MIN_DISTANCE_OVERALL",
+    "PRISMATIC_JOINTS",
     "plot_joint_with_limits",
     "plot_min_distance",
     "plot_rms_by_method",
@@ -36,6 +37,9 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+PRISMATIC_JOINTS = ("torso_x", "torso_y", "torso_z")
+"""Joints of the model measured in metres (all others in radians)."""
 
 MIN_DISTANCE_OVERALL = "all pairs"
 """Pseudo pair name in :func:`plot_min_distance`: the minimum over every checked pair."""
@@ -237,24 +241,26 @@ def plot_joint_with_limits(
         valid = sorted({n for r in runs.values() for n in r.joint_names.tolist()})
         raise ConfigError(f"joint {joint_name!r} is in none of the runs; valid: "
                           + ", ".join(valid))
+    # Prismatic joints in metres, revolute ones in degrees.
+    scale, unit = (1.0, "m") if joint_name in PRISMATIC_JOINTS else (180.0 / math.pi, "deg")
     fig = _new_figure(4.2 * len(present) + 0.6, 3.6)
     axes = fig.subplots(1, len(present), sharey=True, squeeze=False)[0]
     for ax, color, (label, record) in zip(axes, _colors(len(present)), present.items(),
                                           strict=True):
         j = record.joint_names.tolist().index(joint_name)
-        ax.plot(record.t, np.degrees(record.q[:, j]), "-", color=color, label="commanded")
+        ax.plot(record.t, scale * record.q[:, j], "-", color=color, label="commanded")
         if record.q_measured is not None:
-            ax.plot(record.t, np.degrees(record.q_measured[:, j]), ":", color=color,
+            ax.plot(record.t, scale * record.q_measured[:, j], ":", color=color,
                     label="measured")
         if record.q_lower is not None and record.q_upper is not None:
             for limit in (record.q_lower[j], record.q_upper[j]):
-                if np.isfinite(limit):
-                    ax.axhline(np.degrees(limit), color="k", linestyle="--", linewidth=0.9)
+                if np.isfinite(limit):  # unbounded joints (torso_x/y/yaw) have none to draw
+                    ax.axhline(scale * limit, color="k", linestyle="--", linewidth=0.9)
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("time [s]")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
-    axes[0].set_ylabel(f"{joint_name} [deg]")
+    axes[0].set_ylabel(f"{joint_name} [{unit}]")
     fig.suptitle(f"Joint {joint_name} and its limits (dashed)")
     return _save(fig, out_png)
 

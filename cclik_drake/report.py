@@ -21,7 +21,13 @@ from matplotlib.figure import Figure
 
 from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
 from cclik_drake.metrics import pair_statistics, run_metrics
-from cclik_drake.plots import plot_joint_with_limits, plot_min_distance, plot_task_deviation
+from cclik_drake.motion.cleanup import MotionCleanup
+from cclik_drake.plots import (
+    PRISMATIC_JOINTS,
+    plot_joint_with_limits,
+    plot_min_distance,
+    plot_task_deviation,
+)
 from cclik_drake.run_record import RunRecord
 
 __all__ = [
@@ -79,7 +85,7 @@ def plot_all_joints(record: RunRecord, out_png: str | os.PathLike[str]) -> Path:
         if j >= len(names):
             ax.set_visible(False)
             continue
-        prismatic = names[j] in ("torso_x", "torso_y", "torso_z")
+        prismatic = names[j] in PRISMATIC_JOINTS
         scale, unit = (1.0, "m") if prismatic else (180.0 / math.pi, "deg")
         ax.plot(record.t, scale * record.q[:, j], color="C0", linewidth=1.0)
         if record.q_measured is not None:
@@ -124,6 +130,10 @@ def _markdown(record: RunRecord, source: str, metrics: dict[str, Any],
         f"- model: `{record.model_path}`",
         f"- {m['frames']} frames over {m['duration_s']:.2f} s; "
         f"{len(record.pair_names)} checked pairs",
+    ]
+    cleanup = MotionCleanup.from_params(record.params)
+    lines += [f"- {line}" for line in (cleanup.notices() if cleanup is not None else ())]
+    lines += [
         "",
         "## Summary",
         "",

@@ -130,14 +130,21 @@ class MotionCleanup:
 
     @classmethod
     def from_params(cls, params: Mapping) -> MotionCleanup | None:
-        """Inverse of :meth:`to_params` (``None`` if ``params`` has no cleanup entries)."""
-        if "leading_frames_dropped" not in params:
+        """Inverse of :meth:`to_params`.
+
+        ``None`` if ``params`` has no cleanup entries (an older record, or the cleanup was
+        off) or they are malformed: they are only reported, never needed.
+        """
+        if not isinstance(params, Mapping) or "leading_frames_dropped" not in params:
             return None
-        lead = params.get("leading_jump")
-        return cls(leading_frames_dropped=int(params["leading_frames_dropped"]),
-                   leading_time_dropped=float(params.get("leading_time_dropped_s", 0.0)),
-                   jumps=tuple(_jump_from_dict(j) for j in params.get("motion_jumps", [])),
-                   dropped_jumps=(_jump_from_dict(lead),) if lead else ())
+        try:
+            lead = params.get("leading_jump")
+            return cls(leading_frames_dropped=int(params["leading_frames_dropped"]),
+                       leading_time_dropped=float(params.get("leading_time_dropped_s", 0.0)),
+                       jumps=tuple(_jump_from_dict(j) for j in params.get("motion_jumps", [])),
+                       dropped_jumps=(_jump_from_dict(lead),) if lead else ())
+        except (KeyError, TypeError, ValueError):
+            return None
 
     def notices(self, *, max_jumps: int = 5) -> list[str]:
         """One line for the dropped lead-in and one per repaired jump (at most ``max_jumps``)."""

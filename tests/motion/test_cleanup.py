@@ -189,6 +189,8 @@ def test_params_round_trip_and_bad_input():
     back = MotionCleanup.from_params(params)
     assert back.notices() == report.notices()
     assert MotionCleanup.from_params({}) is None
+    assert MotionCleanup.from_params({"leading_frames_dropped": 1,
+                                      "motion_jumps": [{"time_s": "x"}]}) is None
     with pytest.raises(ConfigError, match="finite"):
         clean_descriptor_motion(np.full((3, 8, 3), np.nan), DT, min_lead_time=0.1)
     with pytest.raises(ConfigError, match=r"\(N, 8, 3\)"):
