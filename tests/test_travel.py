@@ -110,3 +110,15 @@ def test_shared_walker_travels_and_tracks(shared_motions, tmp_path, capsys):
     k = list(record.task_names).index("waist")
     assert np.linalg.norm(record.x_ref[-1, k, :2] - record.x_ref[0, k, :2]) > 2.0
     assert _waist_rms(record) < 0.08
+
+
+def test_drake_diffik_follows_the_travelling_walk(runs):
+    """Drake's JointLimits / JointVelocityLimitConstraint with the -inf/inf base limits."""
+    clip, reference, _ = runs[TRAVEL]
+    scenario = Scenario(motion="default")
+    scenario.clik.method.name = "drake_diffik"
+    record = run_scenario(scenario, reference=reference).record
+    jx, jy = (list(record.joint_names).index(n) for n in ("torso_x", "torso_y"))
+    assert min(abs(record.q[-1, jx]), abs(record.q[-1, jy])) > 2.5
+    assert np.all(np.isfinite(record.q))
+    assert _waist_rms(record) < 0.04
