@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 
 from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
 from cclik_drake.metrics import pair_statistics, run_metrics
-from cclik_drake.motion.cleanup import MotionCleanup
+from cclik_drake.motion.cleanup import cleanup_notices
 from cclik_drake.plots import (
     PRISMATIC_JOINTS,
     plot_joint_with_limits,
@@ -131,8 +131,7 @@ def _markdown(record: RunRecord, source: str, metrics: dict[str, Any],
         f"- {m['frames']} frames over {m['duration_s']:.2f} s; "
         f"{len(record.pair_names)} checked pairs",
     ]
-    cleanup = MotionCleanup.from_params(record.params)
-    lines += [f"- {line}" for line in (cleanup.notices() if cleanup is not None else ())]
+    lines += [f"- {line}" for line in cleanup_notices(record.params)]
     lines += [
         "",
         "## Summary",

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
             dispatcher). Nothing is written in that case.
     """
     from cclik_drake.model import load_robot_model
+    from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.plots import write_run_plots
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
@@ -141,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
                                    progress=progress).record
 
     print()
+    for line in cleanup_notices(record.params):
+        print(line)
     print(format_summary(summarize(record)))
     print()
     print(f"For comparison, {_COMPARISON_LABEL}:")

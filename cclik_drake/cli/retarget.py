@@ -25,7 +25,7 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Execute ``retarget``."""
     from cclik_drake.atomic_io import check_output_path
-    from cclik_drake.motion.cleanup import MotionCleanup
+    from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
@@ -33,8 +33,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args, motion=args.motion)
     result = run_scenario(scenario, progress=not args.no_progress and sys.stderr.isatty())
     result.record.save(args.out)
-    cleanup = MotionCleanup.from_params(result.record.params)
-    for line in cleanup.notices() if cleanup is not None else ():
+    for line in cleanup_notices(result.record.params):
         print(line)
     print(format_summary(summarize(result.record)))
     print(f"wrote {args.out}")

@@ -119,6 +119,7 @@ def _synopsis(scenario: Scenario) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from cclik_drake.atomic_io import check_output_path
+    from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
@@ -141,6 +142,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.out:
         result.record.save(args.out)
     label = f"{args.file} [{name}]" if name else str(args.file)
+    for line in cleanup_notices(result.record.params):
+        print(f"Scenario {label}: {line}")
     print(f"Scenario {label}: {format_summary(summarize(result.record))}")
     if args.out:
         print(f"wrote {args.out}")

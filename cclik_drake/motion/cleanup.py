@@ -50,6 +50,7 @@ __all__ = [
     "MotionCleanup",
     "blend_time",
     "clean_descriptor_motion",
+    "cleanup_notices",
     "find_jumps",
 ]
 
@@ -161,6 +162,12 @@ class MotionCleanup:
         if len(self.jumps) > max_jumps:
             lines.append(f"... and {len(self.jumps) - max_jumps} more mid-clip jumps.")
         return lines
+
+
+def cleanup_notices(params: Mapping) -> list[str]:
+    """The cleanup lines for a run's summary, from ``RUN.npz``'s ``params`` (may be none)."""
+    cleanup = MotionCleanup.from_params(params)
+    return cleanup.notices() if cleanup is not None else []
 
 
 def _jump_to_dict(jump: Jump) -> dict:

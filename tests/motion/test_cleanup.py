@@ -239,3 +239,5 @@ def test_shared_bind_pose_walk_tracks_its_waist(shared_motions, tmp_path, capsys
     error = np.linalg.norm(record.x[:, k] - record.x_ref[:, k], axis=1)
     assert np.sqrt(np.mean(error**2)) < 0.03  # 26 cm before the cleanup
     assert error.max() < 0.08
+    assert main(["report", str(out), "--out", str(tmp_path / "report")]) == 0
+    assert "Dropped 1 leading frame(s)" in (tmp_path / "report" / "REPORT.md").read_text()
