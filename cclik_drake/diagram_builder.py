@@ -15,7 +15,6 @@ from typing import NamedTuple
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -28,9 +27,16 @@ from pydrake.systems.primitives import (
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from cclik_drake.exceptions import ConfigError, ModelError
-from cclik_drake.model import Obstacle, RobotModel, add_robot_model, load_robot_model
+from cclik_drake.model import (
+    Obstacle,
+    RobotModel,
+    add_robot_model,
+    load_robot_model,
+    model_description,
+)
 from cclik_drake.motion.reference import ReferenceTrajectory
-from cclik_drake.scenario import Scenario, resolve_model_path
+from cclik_drake.robot_builder import add_described_robot
+from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.constrained_clik import ConstrainedClik
 from cclik_drake.systems.controllers import make_controller
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
@@ -148,7 +154,7 @@ def add_display_geometry(
 
     Args:
         builder: Receives the systems ``display_scene_graph`` and ``display_pose``.
-        model_path: The robot model file (as parsed by ``Parser.AddModels``).
+        model_path: The robot (description or model file, see ``add_robot_model``).
         obstacles: The scenario's obstacles. Currently not drawn (only the robot is).
 
     Returns:
@@ -159,7 +165,7 @@ def add_display_geometry(
     scene_graph.set_name("display_scene_graph")
     plant = MultibodyPlant(0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)
-    Parser(plant).AddModels(str(model_path))
+    add_described_robot(plant, model_description(model_path))
     plant.Finalize()
     to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
     to_pose.set_name("display_pose")
@@ -181,7 +187,7 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
         meshcat: Meshcat instance; visualisation is added only when given and enabled.
     """
     scenario.validate()
-    model_path = resolve_model_path(scenario.model)
+    model_path = resolve_robot_model(scenario)
     builder = DiagramBuilder()
     # ConstrainedClik, or DrakeDiffIk for method "drake_diffik" (same ports).
     clik = builder.AddSystem(make_controller(config=scenario.clik, model_path=model_path,

@@ -37,7 +37,7 @@ from cclik_drake.exceptions import CclikError
 from cclik_drake.model import load_robot_model
 from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.paths import PROJECT_ROOT
-from cclik_drake.scenario import Scenario, load_scenarios, resolve_model_path
+from cclik_drake.scenario import Scenario, load_scenarios, resolve_robot_model
 
 __all__ = [
     "DIAGRAMS_DIR",
@@ -87,7 +87,7 @@ def synthetic_reference(scenario: Scenario, *,
     It has the scenario's task set (what ``build_scenario_diagram`` checks) and lasts
     ``duration`` [s] from t = 0, so a diagram can be built without any motion file.
     """
-    _, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
+    _, robot = load_robot_model(model_path=resolve_robot_model(scenario),
                                 obstacles=scenario.obstacles)
     names = scenario.clik.resolved_task_names()
     context = robot.plant.CreateDefaultContext()

@@ -43,7 +43,6 @@ from pydrake.geometry import (
     Sphere,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlantSceneGraph,
     CoulombFriction,
@@ -55,6 +54,13 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.paths import DEFAULT_MODEL_PATH
+from cclik_drake.robot_builder import add_described_robot, apply_collision_pairs
+from cclik_drake.robot_description import (
+    RobotDescription,
+    description_for,
+    is_description_path,
+    shipped_robots,
+)
 
 __all__ = [
     "DESCRIPTOR_NAMES",
@@ -67,6 +73,8 @@ __all__ = [
     "add_joint_descriptor_frames",
     "add_obstacles",
     "add_robot_model",
+    "finish_robot_model",
+    "model_description",
     "load_robot_model",
     "resolve_model_path",
     "task_set",
@@ -84,7 +92,8 @@ TASK_SETS: dict[int, tuple[str, ...]] = {
 """Named task sets: the over-constrained 8-descriptor case and the under-constrained 4."""
 
 NUM_POSITIONS = 14
-"""Generalized positions of the robot: 6 virtual torso DOF + 2 arms x 4."""
+"""Generalized positions of the bundled ASIMO model: 6 virtual torso DOF + 2 arms x 4
+(other robots have their own count, ``len(RobotModel.joint_names)``)."""
 
 OBSTACLE_SHAPES: tuple[str, ...] = ("box", "sphere", "capsule", "cylinder")
 """Shapes an :class:`Obstacle` may have."""
@@ -239,6 +248,11 @@ class RobotModel:
     scene_graph: SceneGraph
     model_instance: ModelInstanceIndex
     model_path: Path
+    # The robot description this instance was built from (None: a bare model file whose
+    # descriptors are its frames/joints of those names).
+    description: RobotDescription | None = None
+    # Descriptor -> plant frame name (missing: the descriptor's own name).
+    frame_names: dict[str, str] | None = None
 
     def _require_finalized(self, what: str) -> None:
         if not self.plant.is_finalized():
@@ -247,17 +261,18 @@ class RobotModel:
 
     @cached_property
     def joint_names(self) -> tuple[str, ...]:
-        """Names of the 1-DOF joints in generalized-position order (14 of them)."""
+        """Names of the controlled 1-DOF joints in generalized-position order."""
         self._require_finalized("joint_names")
         plant = self.plant
         joints = [plant.get_joint(i) for i in plant.GetJointIndices(self.model_instance)]
         joints = [j for j in joints if j.num_positions() > 0]
         multi = [j.name() for j in joints if j.num_positions() != 1]
         n = plant.num_positions(self.model_instance)
-        if n != NUM_POSITIONS or multi:
+        if multi or n != len(joints) or n != plant.num_positions():
             detail = f"; multi-DOF joints: {', '.join(multi)}" if multi else ""
             raise ModelError(f"{self.model_path}: the model has {n} generalized positions, "
-                             f"expected {NUM_POSITIONS} one-DOF joints{detail}")
+                             f"expected one-DOF joints only (a floating base must be "
+                             f"replaced by the 6-DOF chain, see docs/robots.md){detail}")
         joints.sort(key=lambda j: j.position_start())
         return tuple(j.name() for j in joints)
 
@@ -299,8 +314,9 @@ class RobotModel:
         frames = {}
         missing = []
         for name in DESCRIPTOR_NAMES:
-            if self.plant.HasFrameNamed(name, self.model_instance):
-                frames[name] = self.plant.GetFrameByName(name, self.model_instance)
+            frame_name = (self.frame_names or {}).get(name, name)
+            if self.plant.HasFrameNamed(frame_name, self.model_instance):
+                frames[name] = self.plant.GetFrameByName(frame_name, self.model_instance)
             elif self.plant.HasJointNamed(name, self.model_instance):
                 frames[name] = self.plant.GetJointByName(name, self.model_instance).frame_on_child()
             else:
@@ -468,7 +484,7 @@ def add_joint_descriptor_frames(plant: MultibodyPlant, instance: ModelInstanceIn
 def add_robot_model(
     builder: DiagramBuilder,
     *,
-    model_path: str | Path | None = None,
+    model_path: str | Path | RobotDescription | None = None,
     time_step: float = 0.0,
     gravity: bool = True,
     obstacles: Sequence[Obstacle] = (),
@@ -478,7 +494,9 @@ def add_robot_model(
 
     Args:
         builder: Receives the systems ``plant`` and ``scene_graph``.
-        model_path: SDFormat/URDF file; ``None`` for the bundled ``asimo.sdf``.
+        model_path: A robot description (YAML file, shipped name or loaded
+            :class:`RobotDescription`) or a bare URDF/SDFormat/MJCF file; ``None`` for the
+            bundled ASIMO (``models/robots/asimo.yaml``).
         time_step: Plant period [s]; 0 for a continuous plant. A discrete plant runs the
             model's PD joint servos (``desired_state`` input port).
         gravity: Keep Drake's default gravity (-9.81 m/s^2 along z) or switch it off.
@@ -495,34 +513,50 @@ def add_robot_model(
             task frames or not having 14 generalized positions.
         ConfigError: An invalid obstacle.
     """
-    path = resolve_model_path(model_path)
+    description = model_description(model_path)
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
-    try:
-        instances = Parser(plant).AddModels(str(path))
-    except RuntimeError as exc:
-        raise ModelError(f"cannot load robot model {path} (expected SDFormat or URDF): "
-                         f"{_first_line(exc)}") from exc
-    if len(instances) != 1:
-        raise ModelError(f"{path}: expected exactly one model, found {len(instances)}")
-    instance = instances[0]
+    instance, frame_names = add_described_robot(plant, description)
     if not gravity:
         plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
     add_obstacles(plant, obstacles)
-    add_joint_descriptor_frames(plant, instance)
     model = RobotModel(plant=plant, scene_graph=scene_graph, model_instance=instance,
-                       model_path=path)
+                       model_path=description.model_file(), description=description,
+                       frame_names=frame_names)
     _ = model.task_frames  # fail early on a missing descriptor, even before Finalize
     if finalize:
         plant.Finalize()
-        model.validate()
-        _logger.debug("loaded %s: %d positions, %d collision pairs", path,
+        finish_robot_model(model)
+        _logger.debug("loaded %s: %d positions, %d collision pairs", model.model_path,
                       plant.num_positions(), len(model.collision_pairs))
     return model
 
 
+def model_description(model_path: str | Path | RobotDescription | None) -> RobotDescription:
+    """The description of a ``model_path`` argument (a bare model file is checked first)."""
+    if isinstance(model_path, RobotDescription):
+        return model_path
+    if model_path is not None and str(model_path) and not (
+            str(model_path) in shipped_robots() or is_description_path(model_path)):
+        return description_for(resolve_model_path(model_path))
+    return description_for(model_path)
+
+
+def finish_robot_model(model: RobotModel) -> None:
+    """After ``plant.Finalize()``: restrict the scene graph to the checked pairs, validate.
+
+    Raises:
+        ModelError: See :meth:`RobotModel.validate` and
+            :func:`cclik_drake.robot_builder.discover_pairs`.
+    """
+    if model.description is not None:
+        apply_collision_pairs(model.plant, model.scene_graph, model.model_instance,
+                              model.description)
+    model.validate()
+
+
 def load_robot_model(
     *,
-    model_path: str | Path | None = None,
+    model_path: str | Path | RobotDescription | None = None,
     obstacles: Sequence[Obstacle] = (),
     time_step: float = 0.0,
 ) -> tuple[Diagram, RobotModel]:

@@ -29,8 +29,8 @@ from cclik_drake.run_record import RunRecord
 from cclik_drake.scenario import (
     DEFAULT_MOTION,
     Scenario,
-    resolve_model_path,
     resolve_motion_path,
+    resolve_robot_model,
     scenario_to_dict,
 )
 from cclik_drake.systems.controllers import make_controller
@@ -98,7 +98,7 @@ def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory) -> np.ndar
 
         config = replace(config, feedback_from_measured=False)
     # The scenario's own controller (ConstrainedClik, or DrakeDiffIk for drake_diffik).
-    clik = make_controller(config=config, model_path=resolve_model_path(scenario.model),
+    clik = make_controller(config=config, model_path=resolve_robot_model(scenario),
                            obstacles=scenario.obstacles)
     return settle_initial_pose(clik, reference, scenario.reference.settle_time)
 
@@ -120,7 +120,7 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
             (e.g. to start a Meshcat recording).
     """
     scenario.validate()
-    model_path = resolve_model_path(scenario.model)
+    model_path = resolve_robot_model(scenario)
     if reference is None:
         _, robot = load_robot_model(model_path=model_path, obstacles=scenario.obstacles)
         reference = make_scenario_reference(scenario, robot)
@@ -196,7 +196,9 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
         step_time[0] = step_time[1]
     clamp_count = counters[:, 1].astype(int)
     params = scenario_to_dict(scenario)
-    params["resolved_model_path"] = str(model_path)
+    params["resolved_model_path"] = str(robot.model_path)
+    if robot.description is not None and robot.description.source:
+        params["robot_description"] = robot.description.source
     params["task_names"] = list(handles.clik.task_names)
     params["controller_period_s"] = handles.clik.period
     extra = {}
@@ -211,7 +213,7 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
         x_ref=series["x_ref"].reshape(-1, nt, 3), x=series["x"].reshape(-1, nt, 3),
         pair_names=np.array([pair.name for pair in robot.collision_pairs]),
         pair_distance=series["pair_distance"], step_time_s=step_time,
-        method=scenario.clik.method.name, model_path=str(model_path),
+        method=scenario.clik.method.name, model_path=str(robot.model_path),
         motion_path=motion_path, params=json.loads(json.dumps(params, default=str)),
         q_lower=np.asarray(robot.q_lower), q_upper=np.asarray(robot.q_upper),
         w_diag=series["weights"], clamp_count=clamp_count, **extra)

@@ -14,6 +14,12 @@ from pydrake.common.yaml import yaml_load_typed
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.model import Obstacle
 from cclik_drake.paths import DEFAULT_MODEL_PATH, PROJECT_ROOT, motions_dir
+from cclik_drake.robot_description import (
+    DEFAULT_ROBOT,
+    RobotDescription,
+    load_robot_description,
+    resolve_robot,
+)
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 from cclik_drake.typed_yaml import load_typed_yaml, read_yaml_mapping
 
@@ -29,6 +35,7 @@ __all__ = [
     "load_scenario",
     "resolve_model_path",
     "resolve_motion_path",
+    "resolve_robot_model",
 ]
 
 DEFAULT_MOTION = "default"
@@ -83,7 +90,12 @@ class VisualizationConfig:
 class Scenario:
     """One retargeting experiment: model, motion, method, task set, rate, servo, display."""
 
-    # SDFormat model; empty selects the bundled models/sdf/asimo.sdf.
+    # Robot description: a shipped name (asimo, unitree_h1, unitree_g1; see
+    # models/robots/) or a robot description YAML file; empty: ASIMO (or `model`).
+    robot: str = ""
+    # Model file (URDF, SDFormat, MJCF). Alone: a bare model whose descriptors are its
+    # frames/joints of those names; with `robot`: replaces the description's model file.
+    # Both empty: the bundled ASIMO.
     model: str = ""
     # Motion file (BVH, DeepMimic .txt, AMC) or "default" (embedded synthetic motion).
     # "motions:cmu/x.bvh" is relative to the shared motions folder ($CCLIK_MOTIONS_DIR).
@@ -137,6 +149,24 @@ def resolve_model_path(model: str) -> Path:
         if candidate.exists():
             path = candidate
     return path
+
+
+def resolve_robot_model(scenario: "Scenario") -> "Path | RobotDescription":
+    """What the model loaders get for ``scenario``: a description file or object, or a
+    bare model file (see :attr:`Scenario.robot` and :attr:`Scenario.model`).
+
+    Raises:
+        ModelError / InputFileError: Unknown robot or invalid description.
+    """
+    if not scenario.robot:
+        return resolve_robot(DEFAULT_ROBOT) if not scenario.model else \
+            resolve_model_path(scenario.model)
+    path = resolve_robot(scenario.robot)
+    if not scenario.model:
+        return path
+    description = load_robot_description(path)
+    return dataclasses.replace(description, model=str(resolve_model_path(scenario.model)
+                                                      .resolve()))
 
 
 def resolve_motion_path(motion: str) -> str | Path:

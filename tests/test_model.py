@@ -572,7 +572,9 @@ def test_model_without_a_descriptor_frame_raises(tmp_path):
         load_robot_model(model_path=path)
 
 
-def test_model_with_wrong_dof_count_raises(tmp_path):
+def test_model_with_a_free_body_raises(tmp_path):
+    # Any number of one-DOF joints is fine (other robots); a free (quaternion) body left
+    # in a bare model file is not: q̇ ≠ v. A robot description replaces it (test_robots.py).
     frames = "\n".join(f'<frame name="{n}" attached_to="b"/>' for n in DESCRIPTOR_NAMES)
     path = tmp_path / "tiny.sdf"
     path.write_text(f"""<?xml version="1.0"?>
@@ -580,11 +582,15 @@ def test_model_with_wrong_dof_count_raises(tmp_path):
   <link name="b"><inertial><mass>1</mass></inertial>
     <collision name="c"><geometry><sphere><radius>0.1</radius></sphere></geometry></collision>
   </link>
+  <link name="free"><inertial><mass>1</mass></inertial>
+    <collision name="c"><geometry><sphere><radius>0.1</radius></sphere></geometry></collision>
+    <pose>1 0 0 0 0 0</pose>
+  </link>
   <joint name="j" type="revolute"><parent>world</parent><child>b</child>
     <axis><xyz>0 0 1</xyz><limit><lower>-1</lower><upper>1</upper></limit></axis></joint>
   {frames}
 </model></sdf>""")
-    with pytest.raises(ModelError, match="1 generalized positions, expected 14"):
+    with pytest.raises(ModelError, match="8 generalized positions, expected one-DOF joints"):
         load_robot_model(model_path=path)
 
 

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from cclik_drake.plots import write_run_plots
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
-    from cclik_drake.scenario import resolve_model_path
+    from cclik_drake.scenario import resolve_robot_model
 
     started = time.perf_counter()
     args = argparse.Namespace(**vars(args))  # a copy: the servo default is set below
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     # Read the motion and make the references before anything is created or written, so
     # a bad --motion fails at once and leaves no files behind.
-    _, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
+    _, robot = load_robot_model(model_path=resolve_robot_model(scenario),
                                 obstacles=scenario.obstacles)
     reference = make_scenario_reference(scenario, robot, load_motion_clip(scenario))
     method = scenario.clik.method.name

@@ -50,7 +50,7 @@ from cclik_drake.online.transport import (
     wall_clock,
 )
 from cclik_drake.runner import robot_dimensions
-from cclik_drake.scenario import Scenario, resolve_model_path
+from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.command_sender import CommandSender, CommandSenderConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClik
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
@@ -192,7 +192,7 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
     """
     config.validate()
     scenario = config.scenario
-    model_path = resolve_model_path(scenario.model)
+    model_path = resolve_robot_model(scenario)
     builder = DiagramBuilder()
     robot_diagram, clik_robot = load_robot_model(model_path=model_path,
                                                  obstacles=scenario.obstacles)

@@ -58,16 +58,18 @@ from pydrake.systems.framework import (
 
 from cclik_drake.exceptions import ConfigError, ModelError
 
-# The two helpers below are what add_robot_model does to a plant between parsing and
-# Finalize. RobotDiagramBuilder owns its plant, so add_robot_model itself cannot be
-# used; sharing its helpers keeps this controller's robot identical to everyone else's.
+# The helpers below are what add_robot_model does to a plant around Finalize.
+# RobotDiagramBuilder owns its plant, so add_robot_model itself cannot be used; sharing
+# its helpers keeps this controller's robot identical to everyone else's.
 from cclik_drake.model import (
     Obstacle,
     RobotModel,
-    add_joint_descriptor_frames,
     add_obstacles,
-    resolve_model_path,
+    finish_robot_model,
+    model_description,
 )
+from cclik_drake.robot_builder import add_described_robot
+from cclik_drake.robot_description import RobotDescription
 from cclik_drake.systems.controller_base import JointPositionController
 
 if TYPE_CHECKING:
@@ -238,7 +240,7 @@ def _stdout_silencer() -> _CStdoutSilencer:
 
 
 def load_collision_checker_model(
-    *, model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = ()
+    *, model_path: str | Path | RobotDescription | None = None, obstacles: Sequence[Obstacle] = ()
 ) -> tuple[RobotDiagram, RobotModel]:
     """Build a ``RobotDiagram`` (plant + scene graph) of the robot for a collision checker.
 
@@ -257,24 +259,18 @@ def load_collision_checker_model(
         ModelError: Missing or unparsable model, or a model lacking a task frame.
         ConfigError: An invalid obstacle.
     """
-    path = resolve_model_path(model_path)
+    description = model_description(model_path)
     builder = RobotDiagramBuilder(time_step=0.0)
     plant = builder.plant()
-    try:
-        instances = builder.parser().AddModels(str(path))
-    except RuntimeError as exc:
-        first = next((line for line in str(exc).splitlines() if line.strip()), "")
-        raise ModelError(f"cannot load robot model {path}: {first}") from exc
-    if len(instances) != 1:
-        raise ModelError(f"{path}: expected exactly one model, found {len(instances)}")
+    instance, frame_names = add_described_robot(plant, description, parser=builder.parser())
     add_obstacles(plant, obstacles)
-    add_joint_descriptor_frames(plant, instances[0])
     plant.Finalize()
+    robot = RobotModel(plant=plant, scene_graph=builder.scene_graph(), model_instance=instance,
+                       model_path=description.model_file(), description=description,
+                       frame_names=frame_names)
+    finish_robot_model(robot)
     diagram = builder.Build()
     diagram.set_name("drake_diffik_robot")
-    robot = RobotModel(plant=plant, scene_graph=diagram.scene_graph(),
-                       model_instance=instances[0], model_path=path)
-    robot.validate()
     return diagram, robot
 
 
@@ -384,7 +380,8 @@ class DrakeDiffIk(JointPositionController):
     _log = _log
 
     def __init__(self, *, config: "ConstrainedClikConfig | None" = None,
-                 model_path: str | Path | None = None, obstacles: Sequence[Obstacle] = (),
+                 model_path: str | Path | RobotDescription | None = None,
+                 obstacles: Sequence[Obstacle] = (),
                  q_initial: np.ndarray | None = None) -> None:
         if config is None:
             from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
