@@ -3,7 +3,8 @@
 Drake's collision (proximity) geometry reads ``.obj``, ``.vtk`` and ``.gltf`` meshes, not
 ``.stl`` (Unitree's G1 ships STL collision meshes). :func:`urdf_for_drake` converts each
 STL collision mesh with ``trimesh`` into ``<cache>/meshes/<sha256 of the STL>.obj``
-(:func:`cclik_drake.paths.cache_dir`, never next to the user's files) and returns the
+(:func:`cclik_drake.paths.cache_dir`, never next to the user's files; the OBJ is the
+mesh's convex hull, which is what Drake's distance queries use) and returns the
 URDF *text* with those meshes pointing at the OBJs and every other relative mesh path
 made absolute; the caller parses the text (``Parser.AddModelsFromString``). The user's
 files are never modified.
@@ -15,6 +16,7 @@ import hashlib
 import os
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
@@ -24,23 +26,34 @@ from cclik_drake.paths import cache_dir
 __all__ = ["convert_stl_to_obj", "urdf_for_drake"]
 
 
-def _resolve_mesh(filename: str, model_path: Path, package_paths: dict[str, Path]) -> Path:
+def _resolve_mesh(filename: str, model_path: Path,
+                  package_path: Callable[[str], Path | None]) -> Path:
     """The file a URDF mesh ``filename`` refers to (package://, file:// or relative)."""
     if filename.startswith("package://"):
         rest = filename[len("package://"):]
         package, _, relative = rest.partition("/")
-        if package not in package_paths:
+        folder = package_path(package)
+        if folder is None:
             raise ModelError(f"{model_path}: mesh {filename!r}: package {package!r} not "
                              "found (no package.xml of that name near the model)")
-        return package_paths[package] / relative
+        return folder / relative
     if filename.startswith("file://"):
         return Path(unquote(urlparse(filename).path))
     path = Path(filename)
     return path if path.is_absolute() else model_path.parent / path
 
 
+def _first_line(exc: BaseException) -> str:
+    return next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
+
+
 def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Path:
-    """Convert ``stl_path`` to OBJ in the cache (reused when the STL is unchanged).
+    """Convert ``stl_path`` to the OBJ of its convex hull in the cache (reused while the
+    STL is unchanged).
+
+    The hull, not the full mesh: Drake's signed-distance queries treat every collision
+    mesh as its convex hull anyway, so the result is the same, and Drake parses a hull
+    of a few hundred faces far faster than G1's meshes of tens of thousands.
 
     Raises:
         ModelError: The STL is missing, unreadable or not a mesh (naming model and mesh).
@@ -51,7 +64,7 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
     except OSError as exc:
         raise ModelError(f"{where}cannot read mesh {stl_path}: {exc.strerror}") from None
     digest = hashlib.sha256(data).hexdigest()[:32]
-    out = cache_dir() / "meshes" / f"{digest}.obj"
+    out = cache_dir() / "meshes" / f"{digest}-hull.obj"
     if out.is_file():
         return out
     import trimesh  # deferred: only models with STL collision meshes need it
@@ -62,6 +75,11 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
         raise ModelError(f"{where}cannot read mesh {stl_path}: {exc}") from None
     if not hasattr(mesh, "faces") or len(mesh.faces) == 0:
         raise ModelError(f"{where}mesh {stl_path} has no triangles")
+    try:
+        mesh = mesh.convex_hull
+    except Exception as exc:  # noqa: BLE001 - qhull errors on degenerate (flat) meshes
+        raise ModelError(f"{where}mesh {stl_path} has no convex hull (flat?): "
+                         f"{_first_line(exc)}") from None
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".obj.tmp")
     os.close(fd)
@@ -74,12 +92,13 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
     return out
 
 
-def urdf_for_drake(model_path: Path, package_paths: dict[str, Path]) -> str | None:
+def urdf_for_drake(model_path: Path,
+                   package_path: Callable[[str], Path | None]) -> str | None:
     """URDF text with STL collision meshes replaced by cached OBJs, or None if none.
 
     Args:
         model_path: The URDF file.
-        package_paths: Package name -> folder, for ``package://`` mesh URIs.
+        package_path: Package name -> folder (None: unknown), for ``package://`` URIs.
 
     Raises:
         ModelError: Invalid XML, or an STL that cannot be read.
@@ -97,12 +116,12 @@ def urdf_for_drake(model_path: Path, package_paths: dict[str, Path]) -> str | No
             filename = mesh.get("filename", "")
             if not filename:
                 continue
-            resolved = _resolve_mesh(filename, model_path, package_paths)
+            resolved = _resolve_mesh(filename, model_path, package_path)
             if element.tag == "collision" and resolved.suffix.lower() == ".stl":
-                mesh.set("filename", str(convert_stl_to_obj(resolved, model_path=model_path)))
+                mesh.set("filename", convert_stl_to_obj(resolved, model_path=model_path).as_uri())
                 converted = True
             elif not filename.startswith("package://"):
-                mesh.set("filename", str(resolved.resolve()))
+                mesh.set("filename", resolved.resolve().as_uri())
     if not converted:
         return None
     return ET.tostring(root, encoding="unicode")

@@ -89,9 +89,13 @@ def _parse(plant: MultibodyPlant, description: RobotDescription,
         text = None
         if model.suffix.lower() == ".urdf":
             package_map = parser.package_map()
-            packages = {name: Path(package_map.GetPath(name))
-                        for name in package_map.GetPackageNames()}
-            text = urdf_for_drake(model, packages)
+
+            def package_path(name: str) -> Path | None:
+                # Only packages the model names are looked up (GetPath of a remote
+                # package such as drake_models would download it).
+                return Path(package_map.GetPath(name)) if package_map.Contains(name) else None
+
+            text = urdf_for_drake(model, package_path)
         if text is not None:
             instances = parser.AddModelsFromString(text, "urdf")
         else:

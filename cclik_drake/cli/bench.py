@@ -7,6 +7,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from cclik_drake.cli.common import add_robot_option
+
 _DESCRIPTION = """\
 Run every clip of a motions folder (.bvh and DeepMimic .txt, character files skipped)
 through every method and task set, in parallel worker processes, and write
@@ -63,6 +65,7 @@ def add_parser(subparsers) -> None:
                         metavar="FIELD=VALUE",
                         help="override a scenario field in every run, e.g. "
                              "clik.method.weighting.rho=0.01 (repeatable; for ablations)")
+    add_robot_option(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -86,7 +89,16 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--no-cost-growth")
     for setting in args.settings:
         parts += ["--set", setting]
+    if getattr(args, "robot", None):
+        parts += ["--robot", str(args.robot)]
     return shlex.join(parts)
+
+
+def _settings(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--set`` overrides, with ``--robot`` as the scenario field ``robot`` (first, so an
+    explicit ``--set robot=...`` still wins)."""
+    robot = (f"robot={args.robot}",) if getattr(args, "robot", None) else ()
+    return robot + tuple(args.settings)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         tasks=tuple(args.tasks), clips=args.clips, duration=args.duration,
         resume=args.resume, cost_growth=args.cost_growth,
         progress=not args.no_progress and sys.stderr.isatty(), command=_command(args),
-        settings=tuple(args.settings))
+        settings=_settings(args))
     result = run_benchmark(options)
     ok = len(result.runs) - len(result.failed)
     main_runs = sum(1 for r in result.runs if r.get("kind") == "main")

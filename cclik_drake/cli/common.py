@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "add_controller_options",
+    "add_robot_option",
     "add_run_options",
     "apply_controller_options",
     "scenario_from_args",
@@ -53,6 +54,14 @@ def add_controller_options(parser: argparse.ArgumentParser, *,
                         help="controller rate [Hz] (default 200)")
 
 
+def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    """Register ``--robot NAME|FILE.yaml`` (default None: not given)."""
+    parser.add_argument("--robot", default=None, metavar="NAME|FILE",
+                        help="robot: a shipped description (asimo, unitree_h1, unitree_g1) "
+                             "or a robot description YAML file (default asimo; "
+                             "see docs/robots.md)")
+
+
 def apply_controller_options(args: argparse.Namespace, clik: ConstrainedClikConfig) -> None:
     """Override ``clik`` with the options of :func:`add_controller_options` that were given.
 
@@ -78,8 +87,11 @@ def add_run_options(parser: argparse.ArgumentParser, *, default_method: str = "h
                         help="YAML joint map for a rig without a built-in map")
     parser.add_argument("--character", default=None, metavar="FILE",
                         help="DeepMimic character file (default: next to the clip)")
+    add_robot_option(parser)
     parser.add_argument("--model", default=None, metavar="PATH",
-                        help="SDFormat robot model (default models/sdf/asimo.sdf)")
+                        help="model file (URDF/SDFormat/MJCF): alone, a bare model whose "
+                             "descriptors are frames of those names; with --robot, "
+                             "replaces the description's model file")
     parser.add_argument("--servo", action="store_true", default=None,
                         help="simulate the robot's joint servos (records q_measured)")
     parser.add_argument("--feedback", action="store_true", default=None,
@@ -125,6 +137,8 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
         scenario.joint_map = str(Path(args.joint_map))
     if args.character:
         scenario.character = str(Path(args.character))
+    if getattr(args, "robot", None):
+        scenario.robot = str(args.robot)
     if args.model:
         scenario.model = str(Path(args.model))
     if args.servo:

@@ -10,7 +10,11 @@ import sys
 import threading
 from pathlib import Path
 
-from cclik_drake.cli.common import add_controller_options, apply_controller_options
+from cclik_drake.cli.common import (
+    add_controller_options,
+    add_robot_option,
+    apply_controller_options,
+)
 from cclik_drake.core.methods import METHOD_NAMES
 from cclik_drake.exceptions import ConfigError, InputFileError
 
@@ -53,6 +57,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--meshcat", action="store_true", help="show the robot in Meshcat")
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="YAML StreamConfig to start from (options above override it)")
+    add_robot_option(parser)
     parser.add_argument("--summary", default=None, metavar="FILE.json",
                         help="write the final statistics (latency, drops, timing) as JSON")
     parser.set_defaults(func=run)
@@ -80,6 +85,8 @@ def _config_from_args(args: argparse.Namespace):
     if args.send is not None:
         config.send = args.send
     apply_controller_options(args, config.scenario.clik)
+    if getattr(args, "robot", None):
+        config.scenario.robot = str(args.robot)
     if args.timeout is not None:
         config.reference.silence_timeout = args.timeout
     if args.rest_to_neutral:
