@@ -43,3 +43,8 @@ servo_gains:
   - {joints: "*_elbow_joint", p: 1.0e+3, d: 13.0}
 collision_pairs:
   drop_within: 0.005
+  # Out of reach with the legs held: no controlled joint brings any part of the robot
+  # near the knees and feet (the hands reach at most ~0.35 m below the pelvis, the knees
+  # are 0.44 m below it; tests/test_robots.py checks this over random poses).
+  # Skipping them keeps the broad phase cheap.
+  remove: ["*_knee_*", "*_ankle_*"]
