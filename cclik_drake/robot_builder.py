@@ -305,6 +305,11 @@ def add_described_robot(plant: MultibodyPlant, description: RobotDescription, *,
 class PairDiscovery:
     """The outcome of :func:`discover_pairs` (self-collision pairs only, by name)."""
 
+    # Number of pairs of robot collision geometries on different bodies.
+    num_all: int
+    # Of those, filtered by the model's collision filter groups or by Drake (parent-child
+    # bodies, bodies welded together): the complement of the candidates.
+    num_filtered: int
     # Candidate pairs after the model's own filters and Drake's adjacency filter.
     candidates: tuple[str, ...]
     # Dropped: parent-child of a joint or on bodies welded together.
@@ -319,6 +324,8 @@ class PairDiscovery:
     checked: tuple[str, ...]
     # Distance [m] of every checked pair at the nominal pose.
     nominal_distance: dict
+    # Witness points (p_WCa, p_WCb) [m] of every checked pair at the nominal pose.
+    nominal_witness: dict
 
 
 def _geometry_name(plant, inspector, geometry_id) -> tuple[str, object]:
@@ -411,10 +418,16 @@ def discover_pairs(description: RobotDescription) -> PairDiscovery:
     candidates = sorted(set(kept) | set(adjacent))
     geometries = _robot_geometries(plant, inspector, instance)
 
-    def distance(ids) -> float:
-        return float(query.ComputeSignedDistancePairClosestPoints(*ids).distance)
+    witness = {}
 
-    distances = {name: distance(ids) for name, ids in kept.items()}
+    def distance(name: str, ids) -> float:
+        result = query.ComputeSignedDistancePairClosestPoints(*ids)
+        p_a = query.GetPoseInWorld(result.id_A) @ result.p_ACa
+        p_b = query.GetPoseInWorld(result.id_B) @ result.p_BCb
+        witness[name] = (p_a, p_b)
+        return float(result.distance)
+
+    distances = {name: distance(name, ids) for name, ids in kept.items()}
     touching = sorted((n, d) for n, d in distances.items() if d < config.drop_within)
     checked = {n for n in kept if distances[n] >= config.drop_within}
     removed = []
@@ -431,7 +444,7 @@ def discover_pairs(description: RobotDescription) -> PairDiscovery:
     for k, name in enumerate(config.add):
         ids = _split_pair(description, f"collision_pairs.add[{k}]", name, geometries)
         canonical = _pair_name(plant, inspector, instance, *ids)[0]
-        distances[canonical] = distance(ids)
+        distances[canonical] = distance(canonical, ids)
         if canonical not in checked:
             added.append(canonical)
             checked.add(canonical)
@@ -442,11 +455,17 @@ def discover_pairs(description: RobotDescription) -> PairDiscovery:
         raise description.error("nominal_pose", f"the nominal pose is in collision: {shown}"
                                 f"{more} (change the pose, or remove the pairs in "
                                 "collision_pairs.remove)")
+    bodies = [plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index()
+              for g in geometries.values()]
+    num_all = sum(1 for i in range(len(bodies)) for j in range(i + 1, len(bodies))
+                  if bodies[i] != bodies[j])
     result = PairDiscovery(
+        num_all=num_all, num_filtered=num_all - len(candidates),
         candidates=tuple(candidates), adjacent=tuple(sorted(adjacent)),
         touching=tuple(touching), removed=tuple(sorted(removed)), added=tuple(sorted(added)),
         checked=tuple(sorted(checked)),
-        nominal_distance={n: distances[n] for n in sorted(checked)})
+        nominal_distance={n: distances[n] for n in sorted(checked)},
+        nominal_witness={n: witness[n] for n in sorted(checked)})
     _DISCOVERY_CACHE[key] = result
     _logger.debug("%s: %d candidate pairs, %d checked", description.source or
                   description.model, len(candidates), len(result.checked))
