@@ -95,7 +95,7 @@ def _description(args: argparse.Namespace):
     """The robot of ``--robot`` / ``--model`` (as ``retarget`` resolves them)."""
     from cclik_drake.scenario import Scenario, resolve_robot_model
 
-    scenario = Scenario(robot=str(args.robot or ""),
+    scenario = Scenario(robot=str(getattr(args, "robot", None) or ""),
                         model=str(args.model) if args.model else "")
     return model_description(resolve_robot_model(scenario))
 
