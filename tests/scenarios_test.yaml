@@ -7,6 +7,9 @@ Defaults: {}
 
 # Every option set once, to a non-default value where one makes sense.
 OneOfEverything:
+  # A shipped robot description, with its model file given explicitly (replaces the
+  # description's model: the path a user gives for a robot kept elsewhere).
+  robot: asimo
   model: "models/sdf/asimo.sdf"
   motion: default
   # Only read for DeepMimic clips (covered by tests/motion/test_deepmimic.py).
