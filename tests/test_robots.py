@@ -307,3 +307,13 @@ def test_retarget_shared_clip_onto_h1(tmp_path, shared_motions):
         assert list(run["pair_names"]) == [p.name for p in robot.collision_pairs]
         assert run["pair_distance"].min() > 0
         assert np.all(np.isfinite(run["q"]))
+
+
+def test_virtual_joint_limits_replace_the_model_limits(tmp_path, capsys):
+    path = _tiny(tmp_path, more="joint_limits: {shoulder: {lower: -0.5, upper: 1.25}}\n")
+    _, robot = load_robot_model(model_path=path)
+    k = robot.position_index("shoulder")
+    assert (robot.q_lower[k], robot.q_upper[k]) == (-0.5, 1.25)
+    path.write_text(path.read_text().replace("{torso_z: 1.0}", "{torso_z: 1.0, shoulder: 2}"))
+    err = _cli_error(capsys, path)
+    assert "[nominal_pose.shoulder]" in err and "outside the joint's limits" in err, err
