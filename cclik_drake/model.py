@@ -1,7 +1,10 @@
 """The humanoid model: loading it into Drake, its task-descriptor frames and collision pairs.
 
-The bundled model is ``models/sdf/asimo.sdf`` (see the comment at its top for every
-dimension, limit and source). Two entry points:
+A robot is a description (``models/robots/*.yaml``, :mod:`cclik_drake.robot_description`,
+built by :mod:`cclik_drake.robot_builder`; see docs/robots.md); the default is
+``asimo``, the bundled ``models/sdf/asimo.sdf`` (see the comment at its top for every
+dimension, limit and source). A bare model file is also accepted: its descriptors are
+then its frames or joints of the descriptors' names. Two entry points:
 
 * :func:`add_robot_model` adds a plant + scene graph holding the robot (and optional
   environment :class:`Obstacle` s) to a caller's ``DiagramBuilder``;
@@ -283,19 +286,19 @@ class RobotModel:
 
     @cached_property
     def q_lower(self) -> np.ndarray:
-        """Lower position limits, shape (14,) [m or rad]; ``-inf`` for ``torso_yaw``."""
+        """Lower position limits, shape (n,) [m or rad]; ``-inf`` for ``torso_yaw``."""
         self._require_finalized("q_lower")
         return self._instance_array(self.plant.GetPositionLowerLimits())
 
     @cached_property
     def q_upper(self) -> np.ndarray:
-        """Upper position limits, shape (14,) [m or rad]; ``+inf`` for ``torso_yaw``."""
+        """Upper position limits, shape (n,) [m or rad]; ``+inf`` for ``torso_yaw``."""
         self._require_finalized("q_upper")
         return self._instance_array(self.plant.GetPositionUpperLimits())
 
     @cached_property
     def v_limit(self) -> np.ndarray:
-        """Velocity limits (positive), shape (14,) [m/s or rad/s]."""
+        """Velocity limits (positive), shape (n,) [m/s or rad/s]."""
         self._require_finalized("v_limit")
         v = np.array(self.plant.GetVelocitiesFromArray(
             self.model_instance, self.plant.GetVelocityUpperLimits()), dtype=float)
@@ -304,7 +307,7 @@ class RobotModel:
 
     @cached_property
     def q_neutral(self) -> np.ndarray:
-        """The neutral pose, shape (14,): the model's default positions (all zeros here)."""
+        """The neutral pose, shape (n,): the default positions (the nominal pose; ASIMO: zeros)."""
         self._require_finalized("q_neutral")
         return self._instance_array(self.plant.GetDefaultPositions())
 
@@ -400,7 +403,7 @@ class RobotModel:
         return np.array([frames[n].CalcPoseInWorld(plant_context).translation() for n in names])
 
     def position_index(self, joint_name: str) -> int:
-        """Index of ``joint_name`` in this model's 14-vector ``q``.
+        """Index of ``joint_name`` in this model's ``q``.
 
         Raises:
             ModelError: Unknown joint; the message lists the joint names.
@@ -412,7 +415,7 @@ class RobotModel:
                              f"{', '.join(self.joint_names)}") from None
 
     def validate(self) -> None:
-        """Check 14 one-DOF positions, all task frames and a non-empty pair set.
+        """Check one-DOF positions only, all task frames and a non-empty pair set.
 
         Raises:
             ModelError: What is missing, naming the model file.
@@ -510,7 +513,7 @@ def add_robot_model(
 
     Raises:
         ModelError: Missing or unparsable model file, or a model lacking one of the
-            task frames or not having 14 generalized positions.
+            task frames or having a joint that is not one-DOF.
         ConfigError: An invalid obstacle.
     """
     description = model_description(model_path)
