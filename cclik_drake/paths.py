@@ -1,4 +1,5 @@
-"""Where the project's files are: the bundled model, the shipped scenarios, the shared clips.
+"""Where the project's files are: the bundled models and robot descriptions, the shipped
+scenarios, the shared motions and robots, caches.
 
 A wheel carries a copy of the top-level ``models/`` and ``diagrams/*.yaml`` as
 ``cclik_drake/_data/`` (see ``setup.py``); a source checkout (editable install) has none
@@ -10,8 +11,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["DATA_ROOT", "DEFAULT_MODEL_PATH", "MODELS_DIR", "PROJECT_ROOT", "motions_dir",
-           "resolve_data_path"]
+__all__ = [
+    "DATA_ROOT",
+    "DEFAULT_MODEL_PATH",
+    "MODELS_DIR",
+    "PROJECT_ROOT",
+    "ROBOT_DESCRIPTIONS_DIR",
+    "cache_dir",
+    "motions_dir",
+    "resolve_data_path",
+    "robots_dir",
+]
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -28,6 +38,9 @@ MODELS_DIR = DATA_ROOT / "models"
 
 DEFAULT_MODEL_PATH = MODELS_DIR / "sdf" / "asimo.sdf"
 """The ASIMO-proportioned humanoid shipped with the project."""
+
+ROBOT_DESCRIPTIONS_DIR = MODELS_DIR / "robots"
+"""The shipped robot descriptions (``<name>.yaml``, selected by ``--robot NAME``)."""
 
 
 def resolve_data_path(path: str | Path) -> Path:
@@ -54,3 +67,21 @@ def motions_dir() -> Path:
     if env:
         return Path(env).expanduser().resolve()
     return (PROJECT_ROOT.parent / "shared" / "motions").resolve()
+
+
+def robots_dir() -> Path:
+    """Folder of real robot models: ``$CCLIK_ROBOTS_DIR`` or ``<project>/../shared/robots``.
+
+    The folder may not exist; the shipped H1/G1 descriptions then report it by name.
+    """
+    env = os.environ.get("CCLIK_ROBOTS_DIR")
+    if env:
+        return Path(env).expanduser().resolve()
+    return (PROJECT_ROOT.parent / "shared" / "robots").resolve()
+
+
+def cache_dir() -> Path:
+    """The user cache folder of the package: ``$XDG_CACHE_HOME/cclik_drake`` (default
+    ``~/.cache/cclik_drake``); created on first use by the callers that write to it."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base).expanduser() / "cclik_drake"
