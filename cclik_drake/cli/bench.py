@@ -7,6 +7,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from cclik_drake.cli.common import add_robot_option
+
 _DESCRIPTION = """\
 Run every clip of a motions folder (.bvh and DeepMimic .txt, character files skipped)
 through every method and task set, in parallel worker processes, and write
@@ -80,6 +82,7 @@ def add_parser(subparsers) -> None:
                         metavar="FIELD=VALUE",
                         help="override a scenario field in every run, e.g. "
                              "clik.method.weighting.rho=0.01 (repeatable; for ablations)")
+    add_robot_option(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -112,7 +115,16 @@ def _command(args: argparse.Namespace) -> str:
         parts += ["--servo-methods", ",".join(args.servo_methods)]
     for setting in args.settings:
         parts += ["--set", setting]
+    if getattr(args, "robot", None):
+        parts += ["--robot", str(args.robot)]
     return shlex.join(parts)
+
+
+def _settings(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--set`` overrides, with ``--robot`` as the scenario field ``robot`` (first, so an
+    explicit ``--set robot=...`` still wins)."""
+    robot = (f"robot={args.robot}",) if getattr(args, "robot", None) else ()
+    return robot + tuple(args.settings)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -127,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         tasks=tuple(args.tasks), clips=args.clips, duration=args.duration,
         resume=args.resume, cost_growth=args.cost_growth,
         progress=not args.no_progress and sys.stderr.isatty(), command=_command(args),
-        settings=tuple(args.settings), retarget_timing=args.retarget_timing,
+        settings=_settings(args), retarget_timing=args.retarget_timing,
         bare_loop=args.bare_loop, servo_methods=tuple(args.servo_methods))
     result = run_benchmark(options)
     ok = len(result.runs) - len(result.failed)

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from cclik_drake.plots import write_run_plots
     from cclik_drake.run_record import format_summary, summarize
     from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
-    from cclik_drake.scenario import resolve_model_path
+    from cclik_drake.scenario import resolve_robot_model
 
     started = time.perf_counter()
     args = argparse.Namespace(**vars(args))  # a copy: the servo default is set below
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     # Read the motion and make the references before anything is created or written, so
     # a bad --motion fails at once and leaves no files behind.
-    _, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
+    _, robot = load_robot_model(model_path=resolve_robot_model(scenario),
                                 obstacles=scenario.obstacles)
     reference = make_scenario_reference(scenario, robot, load_motion_clip(scenario))
     method = scenario.clik.method.name
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"Running {method} on {args.motion} {servo} "
           f"({len(reference.task_names)} task descriptors)...", flush=True)
     on_simulator = None
-    model_path = resolve_model_path(scenario.model)
+    model_path = resolve_robot_model(scenario)  # a description or a model file
     if meshcat is not None:
         def on_simulator(simulator, handles):
             # The live view opens on the robot in its initial pose (Meshcat's own
