@@ -332,10 +332,13 @@ class ConstrainedClik(JointPositionController):
         state.get_mutable_discrete_state(self._history_H_index).SetFromVector(h)
         state.get_mutable_discrete_state(self._history_P_index).SetFromVector(P.reshape(-1))
 
-    def _update_qp(self, context: Context, state: State) -> None:
-        """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule
-        history and weights of the paper's methods (``weights`` stays all ones)."""
-        started = time.perf_counter()
+    def _step_kinematics(self, context: Context) -> tuple:
+        """``(q, tasks, pairs, error, x_dot_ref)`` of an update.
+
+        Per descriptor (3 rows): a non-finite reference position holds the descriptor
+        where it is (no error, no feed-forward); a non-finite velocity alone drops the
+        feed-forward. The other descriptors and the constraints keep acting.
+        """
         q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         tasks, pairs = self._kin.evaluate(robot_context,
                                           jacobian_distance=self._jacobian_distance,
@@ -346,6 +349,13 @@ class ConstrainedClik(JointPositionController):
             position_ok, ok = finite
             error = np.where(np.repeat(position_ok, 3), error, 0.0)
             x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
+        return q, tasks, pairs, error, x_dot_ref
+
+    def _update_qp(self, context: Context, state: State) -> None:
+        """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule
+        history and weights of the paper's methods (``weights`` stays all ones)."""
+        started = time.perf_counter()
+        q, tasks, pairs, error, x_dot_ref = self._step_kinematics(context)
         try:
             problem = build_qp(
                 self._method.constrained_qp, J=tasks.J, v=x_dot_ref + self._gains * error,
@@ -368,21 +378,8 @@ class ConstrainedClik(JointPositionController):
 
     def _update(self, context: Context, state: State) -> None:
         started = time.perf_counter()
-        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         history = self._read_history(context)
-
-        tasks, pairs = self._kin.evaluate(robot_context,
-                                          jacobian_distance=self._jacobian_distance,
-                                          max_distance=self._query_distance)
-        error = x_ref - tasks.p_W.reshape(-1)
-        # Per descriptor (3 rows): a non-finite reference position holds the descriptor
-        # where it is (no error, no feed-forward); a non-finite velocity alone drops the
-        # feed-forward. The other descriptors and the constraints keep acting.
-        finite = self._check_references(context.get_time(), x_ref, x_dot_ref)
-        if finite is not None:
-            position_ok, ok = finite
-            error = np.where(np.repeat(position_ok, 3), error, 0.0)
-            x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
+        q, tasks, pairs, error, x_dot_ref = self._step_kinematics(context)
         step_input = StepInput(
             q=q, q_min=self._q_lower, q_max=self._q_upper, J=tasks.J,
             x_dot_ref=x_dot_ref, error=error, gains=self._gains,
