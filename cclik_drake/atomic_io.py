@@ -3,15 +3,33 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from cclik_drake.exceptions import OutputFileError
 
 __all__ = ["atomic_output_path", "atomic_write_bytes", "atomic_write_text",
-           "atomic_write_with", "check_output_path"]
+           "atomic_write_with", "check_output_path", "json_safe"]
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (JSON has no inf/NaN) and
+    numpy scalars made Python numbers, through dicts, lists and tuples."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    return value
 
 
 def _reason(error: OSError) -> str:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
+from cclik_drake.atomic_io import atomic_output_path, atomic_write_text, json_safe
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.metrics import CHATTER_SPEED
 
@@ -672,21 +672,8 @@ def _load_results(path: Path) -> dict[str, Any] | None:
     return data
 
 
-def _json_safe(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None (JSON has no inf/NaN)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        return _json_safe(value.item())
-    return value
-
-
 def _write_results(path: Path, data: dict[str, Any]) -> None:
-    text = json.dumps(_json_safe(data), indent=1, allow_nan=False)
+    text = json.dumps(json_safe(data), indent=1, allow_nan=False)
     atomic_write_text(path, text + "\n")
 
 

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from cclik_drake.atomic_io import atomic_write_text
+from cclik_drake.atomic_io import atomic_write_text, json_safe
 from cclik_drake.exceptions import ConfigError
 
 __all__ = ["MANIFEST_FORMAT", "MANIFEST_NAME", "SUMMARY_NAME", "Manifest", "file_sha256",
@@ -40,16 +39,6 @@ def settings_hash(settings: Mapping[str, Any]) -> str:
     """Hex SHA-256 of canonical JSON of ``settings``."""
     text = json.dumps(settings, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 class Manifest:
@@ -97,7 +86,7 @@ class Manifest:
 
     def update(self, entry: dict[str, Any]) -> None:
         """Set one clip's entry and rewrite the file atomically."""
-        self.entries[entry["input"]] = _json_safe(entry)
+        self.entries[entry["input"]] = json_safe(entry)
         self._encoded.pop(entry["input"], None)
         self.write()
 
@@ -108,7 +97,7 @@ class Manifest:
         to the pure-Python one): the rewrite after every clip stays cheap for thousands
         of clips.
         """
-        head = {"format": MANIFEST_FORMAT, **_json_safe(self.header),
+        head = {"format": MANIFEST_FORMAT, **json_safe(self.header),
                 "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "counts": self.counts()}
         dumps = json.JSONEncoder(allow_nan=False, separators=(",", ":")).encode
         lines = []

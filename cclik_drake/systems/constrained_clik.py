@@ -269,9 +269,11 @@ class ConstrainedClik(JointPositionController):
         self._declare_task_state()  # task error, counters
         # The Δ-rule history of eqs 10 and 16 as discrete state (cheap to copy, unlike an
         # abstract Python value): [valid flag, |∂H/∂q| (n)] and, per checked pair,
-        # [valid flag, |∂P_j/∂q| (n)].
-        self._history_H_index = self.DeclareDiscreteState(1 + n)
-        self._history_P_index = self.DeclareDiscreteState(self._np * (1 + n))
+        # [valid flag, |∂P_j/∂q| (n)]. The QP step has no Δ rule, so no history to copy
+        # at every update.
+        if self._method.name != "constrained_qp":
+            self._history_H_index = self.DeclareDiscreteState(1 + n)
+            self._history_P_index = self.DeclareDiscreteState(self._np * (1 + n))
 
         self._declare_inputs_and_robot_contexts(robot_diagram)
 
