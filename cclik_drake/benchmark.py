@@ -295,9 +295,9 @@ def _reference(scenario):
     """The scenario's task-descriptor references (as :func:`run_scenario` makes them)."""
     from cclik_drake.model import load_robot_model
     from cclik_drake.runner import make_scenario_reference
-    from cclik_drake.scenario import resolve_model_path
+    from cclik_drake.scenario import resolve_robot_model
 
-    _, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
+    _, robot = load_robot_model(model_path=resolve_robot_model(scenario),
                                 obstacles=scenario.obstacles)
     return make_scenario_reference(scenario, robot)
 

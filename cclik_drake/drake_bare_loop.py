@@ -228,11 +228,11 @@ def run_bare_diffik_scenario(scenario: Scenario, *, reference: ReferenceTrajecto
 
     from cclik_drake.model import load_robot_model
     from cclik_drake.runner import _initial_pose, make_scenario_reference
-    from cclik_drake.scenario import resolve_model_path
+    from cclik_drake.scenario import resolve_robot_model
     from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK
 
     scenario.validate()
-    model_path = resolve_model_path(scenario.model)
+    model_path = resolve_robot_model(scenario)
     config = replace(scenario.clik, method=replace(scenario.clik.method, name=DRAKE_DIFFIK),
                      feedback_from_measured=False)
     if reference is None:
