@@ -8,6 +8,11 @@ mesh's convex hull, which is what Drake's distance queries use) and returns the
 URDF *text* with those meshes pointing at the OBJs and every other relative mesh path
 made absolute; the caller parses the text (``Parser.AddModelsFromString``). The user's
 files are never modified.
+
+Hulls of many vertices (G1's have up to 5,583) make every signed-distance query slow, so
+the hull is then simplified by :func:`simplified_hull` to an *outer* approximation (it
+contains the hull, so no penetration of the hulls is missed) within
+:data:`HULL_TOLERANCE_M` of it (docs/robots.md).
 """
 
 from __future__ import annotations
@@ -20,10 +25,21 @@ from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
+import numpy as np
+
 from cclik_drake.exceptions import ModelError
 from cclik_drake.paths import cache_dir
 
-__all__ = ["convert_stl_to_obj", "urdf_for_drake"]
+__all__ = ["HULL_TOLERANCE_M", "convert_stl_to_obj", "simplified_hull", "urdf_for_drake"]
+
+HULL_TOLERANCE_M = 0.001
+"""How far the simplified hull of a collision mesh may stick out of the exact hull [m]
+(measured as the largest plane offset of its vertices beyond the hull's faces)."""
+
+# Support directions of the first approximation: the axes, face and body diagonals (a
+# 26-plane polytope around the hull, refined from there).
+_START_DIRECTIONS = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                     if (i, j, k) != (0, 0, 0)]
 
 
 def _resolve_mesh(filename: str, model_path: Path,
@@ -47,6 +63,45 @@ def _first_line(exc: BaseException) -> str:
     return next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
 
 
+def simplified_hull(hull, tolerance: float):
+    """An outer approximation of a convex ``trimesh.Trimesh`` with few vertices.
+
+    The intersection of some of the hull's supporting half-spaces, chosen greedily: start
+    from 26 supporting planes (axes and diagonals), then, while a vertex of the
+    intersection lies more than ``tolerance`` beyond a face plane of the hull, cut each
+    such vertex by the plane it violates most. The result contains the hull; every vertex of it is
+    within ``tolerance`` of every face plane of the hull (for a hull whose dihedral angles
+    are not sharp, that is its distance to the hull). A hull whose vertices are already
+    few is returned as is.
+
+    Args:
+        hull: A convex, watertight mesh (``mesh.convex_hull``).
+        tolerance: Largest plane offset of the approximation's vertices [mesh units].
+    """
+    import trimesh
+    from scipy.spatial import HalfspaceIntersection
+
+    normals = np.asarray(hull.face_normals, dtype=float)
+    offsets = np.einsum("ij,ij->i", normals, np.asarray(hull.triangles[:, 0], dtype=float))
+    vertices = np.asarray(hull.vertices, dtype=float)
+    interior = vertices.mean(axis=0)
+    directions = np.array(_START_DIRECTIONS, dtype=float)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    planes = np.column_stack([directions, -np.max(vertices @ directions.T, axis=0)])
+    while True:
+        corners = HalfspaceIntersection(planes, interior).intersections
+        approximation = trimesh.convex.convex_hull(corners)
+        if len(approximation.vertices) >= len(hull.vertices):
+            return hull  # no fewer vertices than the hull itself
+        excess = corners @ normals.T - offsets  # (corner, face) offset beyond the face
+        outside = np.max(excess, axis=1) > tolerance
+        if not np.any(outside):
+            return approximation
+        # Cut every corner that sticks out by its most violated face plane.
+        faces = np.unique(np.argmax(excess[outside], axis=1))
+        planes = np.vstack([planes, np.column_stack([normals[faces], -offsets[faces]])])
+
+
 def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Path:
     """Convert ``stl_path`` to the OBJ of its convex hull in the cache (reused while the
     STL is unchanged).
@@ -64,7 +119,8 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
     except OSError as exc:
         raise ModelError(f"{where}cannot read mesh {stl_path}: {exc.strerror}") from None
     digest = hashlib.sha256(data).hexdigest()[:32]
-    out = cache_dir() / "meshes" / f"{digest}-hull.obj"
+    tolerance_um = round(1e6 * HULL_TOLERANCE_M)
+    out = cache_dir() / "meshes" / f"{digest}-hull-{tolerance_um}um.obj"
     if out.is_file():
         return out
     import trimesh  # deferred: only models with STL collision meshes need it
@@ -76,7 +132,7 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
     if not hasattr(mesh, "faces") or len(mesh.faces) == 0:
         raise ModelError(f"{where}mesh {stl_path} has no triangles")
     try:
-        mesh = mesh.convex_hull
+        mesh = simplified_hull(mesh.convex_hull, HULL_TOLERANCE_M)
     except Exception as exc:  # noqa: BLE001 - qhull errors on degenerate (flat) meshes
         raise ModelError(f"{where}mesh {stl_path} has no convex hull (flat?): "
                          f"{_first_line(exc)}") from None
