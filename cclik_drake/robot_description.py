@@ -96,11 +96,12 @@ class FloatingBaseConfig:
     enabled: bool = True
     # The base body; empty: the model's only body without an inboard joint.
     body: str = ""
-    # Position limits of the six chain joints (x, y, z, roll, pitch, yaw) [m, rad].
-    lower: list[float] = field(default_factory=lambda: [-2.0, -2.0, -0.3, -0.785398, -0.785398,
-                                                        -math.inf])
-    upper: list[float] = field(default_factory=lambda: [2.0, 2.0, 0.3, 0.785398, 0.785398,
-                                                        math.inf])
+    # Position limits of the six chain joints (x, y, z, roll, pitch, yaw) [m, rad]; x, y
+    # and yaw unbounded by default (as ASIMO's: clips that travel or turn are followed).
+    lower: list[float] = field(default_factory=lambda: [-math.inf, -math.inf, -0.3, -0.785398,
+                                                        -0.785398, -math.inf])
+    upper: list[float] = field(default_factory=lambda: [math.inf, math.inf, 0.3, 0.785398,
+                                                        0.785398, math.inf])
     # Velocity limits of the six chain joints [m/s, rad/s].
     velocity: list[float] = field(default_factory=lambda: [2.0, 2.0, 1.0, 3.0, 3.0, 8.0])
 

@@ -28,9 +28,11 @@ nominal_pose:
   left_elbow_joint: 1.31
   right_elbow_joint: 1.31
 floating_base:
-  # torso_z is the pelvis height [m]: +-0.3 m around the nominal.
-  lower: [-2.0, -2.0, 0.736, -0.785398, -0.785398, -.inf]
-  upper: [2.0, 2.0, 1.336, 0.785398, 0.785398, .inf]
+  # torso_z is the pelvis height [m]: +-0.3 m around the nominal. x, y and yaw are
+  # unbounded, as ASIMO's: the ground is, and clips that travel (a 4.4 m walk) or turn
+  # are followed.
+  lower: [-.inf, -.inf, 0.736, -0.785398, -0.785398, -.inf]
+  upper: [.inf, .inf, 1.336, 0.785398, 0.785398, .inf]
 servo_gains:
   # URDFs carry no transmissions: these actuators and gains are ours (first match wins).
   - {joints: "torso_[xy]", p: 2.0e+5, d: 6.0e+3}
