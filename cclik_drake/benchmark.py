@@ -38,6 +38,7 @@ import numpy as np
 from cclik_drake.atomic_io import atomic_output_path, atomic_write_text, json_safe
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.metrics import CHATTER_SPEED
+from cclik_drake.robot_report import robot_sections
 
 __all__ = [
     "BENCH_METHODS",
@@ -1647,6 +1648,7 @@ def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
 
     lines += _retarget_section(data)
     lines += _online_section(out)
+    lines += robot_sections(out)
     if failed:
         lines += ["## Failed runs", ""]
         lines += [f"- `{r['key']}`: {r.get('error', '')}" for r in failed] + [""]

@@ -317,3 +317,67 @@ def test_virtual_joint_limits_replace_the_model_limits(tmp_path, capsys):
     path.write_text(path.read_text().replace("{torso_z: 1.0}", "{torso_z: 1.0, shoulder: 2}"))
     err = _cli_error(capsys, path)
     assert "[nominal_pose.shoulder]" in err and "outside the joint's limits" in err, err
+
+
+def test_simplified_hull_is_an_outer_approximation_within_tolerance():
+    """A fine sphere's hull (2,562 vertices) becomes a polytope of far fewer vertices that
+    contains it and sticks out of it by at most the tolerance."""
+    trimesh = pytest.importorskip("trimesh")
+    from cclik_drake.mesh_conversion import simplified_hull
+
+    radius, tolerance = 0.1, 0.001
+    hull = trimesh.creation.icosphere(subdivisions=4, radius=radius).convex_hull
+    approximation = simplified_hull(hull, tolerance)
+    assert len(approximation.vertices) < len(hull.vertices) / 2
+    normals = approximation.face_normals
+    offsets = np.einsum("ij,ij->i", normals, approximation.triangles[:, 0])
+    assert np.max(hull.vertices @ normals.T - offsets) < 1e-9  # contains the hull
+    # The hull's faces are within 0.3 mm of the sphere at this resolution.
+    excess = np.linalg.norm(approximation.vertices, axis=1) - radius
+    assert excess.max() <= tolerance + 1e-9
+    assert excess.min() > -5e-4
+    box = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
+    assert simplified_hull(box, tolerance) is box  # already as few vertices as it gets
+
+
+def test_g1_collision_meshes_are_simplified_hulls(tmp_path, monkeypatch):
+    _shared_robot(G1)
+    trimesh = pytest.importorskip("trimesh")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    _, robot = load_robot_model(model_path="unitree_g1")
+    objs = list((tmp_path / "cache" / "cclik_drake" / "meshes").glob("*-hull-1000um.obj"))
+    assert len(objs) >= 20
+    assert max(len(trimesh.load_mesh(p).vertices) for p in objs) < 600  # exact: up to 5,583
+    assert len(robot.collision_pairs) == 232
+
+
+@pytest.mark.parametrize("robot", ["unitree_h1", "unitree_g1"])
+def test_shipped_unitree_bases_travel_unbounded(robot):
+    _shared_robot(H1 if robot == "unitree_h1" else G1)
+    _, model = load_robot_model(model_path=robot)
+    for name in ("torso_x", "torso_y", "torso_yaw"):
+        k = model.position_index(name)
+        assert (model.q_lower[k], model.q_upper[k]) == (-np.inf, np.inf)
+    k = model.position_index("torso_z")
+    assert np.isfinite([model.q_lower[k], model.q_upper[k]]).all()
+
+
+def test_bench_references_and_bare_loop_use_the_scenario_robot(shared_motions):
+    """A bench run with --robot scales the clip to that robot (not the bundled model),
+    and Drake's bare loop steps that robot."""
+    _shared_robot(H1)
+    from cclik_drake.benchmark import _reference, _scenario
+    from cclik_drake.drake_bare_loop import run_bare_diffik_scenario
+    from cclik_drake.runner import make_scenario_reference
+
+    job = {"clip_path": str(shared_motions / "cmu/02_05_punch_strike.bvh"),
+           "method": "drake_diffik", "tasks": 8, "duration": 0.1,
+           "settings": ["robot=unitree_h1"]}
+    scenario = _scenario(job)
+    _, h1 = load_robot_model(model_path="unitree_h1")
+    expected = make_scenario_reference(scenario, h1)
+    reference = _reference(scenario)
+    t = expected.start_time + 0.5
+    np.testing.assert_array_equal(reference.position.value(t), expected.position.value(t))
+    result = run_bare_diffik_scenario(scenario, reference=reference)
+    assert result.q.shape == (21, len(h1.joint_names))

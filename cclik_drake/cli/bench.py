@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
 
 from cclik_drake.cli.common import add_robot_option
+from cclik_drake.exceptions import ConfigError
 
 _DESCRIPTION = """\
 Run every clip of a motions folder (.bvh and DeepMimic .txt, character files skipped)
@@ -84,6 +86,10 @@ def add_parser(subparsers) -> None:
                              "clik.method.weighting.rho=0.01 (repeatable; for ablations)")
     add_robot_option(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: rewrite OUT/REPORT.md and its figures from "
+                             "OUT/results.json (and the per-robot sections from "
+                             "OUT/robots/*/results.json)")
     parser.set_defaults(func=run)
 
 
@@ -127,10 +133,35 @@ def _settings(args: argparse.Namespace) -> tuple[str, ...]:
     return robot + tuple(args.settings)
 
 
+def _report_only(out: Path) -> int:
+    """``--report-only``: REPORT.md and figures from ``out``/results.json, nothing run."""
+    from cclik_drake.benchmark import RESULTS_FORMAT, write_report
+
+    path = out / "results.json"
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the results ({exc.strerror}); run the "
+                          "bench first or pass --out DIR") from None
+    except ValueError as exc:
+        raise ConfigError(f"{path}: unreadable results file ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != RESULTS_FORMAT:
+        raise ConfigError(f"{path}: not a {RESULTS_FORMAT} results file")
+    report, figures = write_report(data, out)
+    if report is None:
+        print(f"{path}: no finished run; no report written")
+    else:
+        print(f"wrote {report} and {len(figures)} figures")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``bench``."""
     from cclik_drake.benchmark import BenchOptions, run_benchmark
     from cclik_drake.paths import motions_dir
+
+    if args.report_only:
+        return _report_only(Path(args.out))
 
     options = BenchOptions(
         motions=Path(args.motions) if args.motions else motions_dir(),
