@@ -122,6 +122,12 @@ def robot_section(data: Mapping[str, Any], folder: Path, link: str) -> list[str]
     near = float(np.mean([r["mean_near_pairs"] for r in main]))
     lines.append(f"- checked pairs: {', '.join(map(str, pairs))} (discovered; on average "
                  f"{near:.1f} per frame closer than 15 cm, which get Jacobians)")
+    loads = [r["load_average"] for r in runs if r.get("load_average") is not None]
+    if loads:
+        lines.append(f"- 1-minute load average at the end of each run: median "
+                     f"{float(np.median(loads)):.1f}, max {max(loads):.1f} on "
+                     f"{data.get('machine', {}).get('cpu_count', '?')} CPUs (step times "
+                     "are wall times; the accuracy numbers do not depend on the load)")
     lines.append("")
     complete = len(main) == len(servo) == expected
 
@@ -180,8 +186,8 @@ def robot_sections(out: str | Path) -> list[str]:
     if not sections:
         return []
     return (["## Other robots (issue 14)", "",
-             f"The default method on each robot of `{ROBOTS_FOLDER}/` (`cclik-drake bench "
-             f"--robot NAME --methods constrained_qp,drake_diffik --out "
+             f"The default method on each robot benchmarked in `{ROBOTS_FOLDER}/` "
+             f"(`cclik-drake bench --robot NAME --methods constrained_qp,drake_diffik --out "
              f"benchmarks/{ROBOTS_FOLDER}/NAME`), over every clip and both task sets, at "
              "default parameters; penetration is judged over the robot's discovered pairs. "
              "See docs/robots.md.", ""] + sections)
