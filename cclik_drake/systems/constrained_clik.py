@@ -18,6 +18,8 @@ from cclik_drake.core.methods import (
     StepHistory,
     StepInput,
     clik_step,
+    get_method,
+    method_names,
 )
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model, task_set
@@ -88,9 +90,10 @@ class ConstrainedClikConfig:
         for name, gain in self.task_gains.items():
             if not np.isfinite(gain) or gain < 0:
                 raise ConfigError(f"clik.task_gains[{name}] must be >= 0, got {gain}")
-        if self.method.name not in ALL_METHOD_NAMES:
+        known = (*method_names(), DRAKE_DIFFIK)
+        if self.method.name not in known:
             raise ConfigError(f"unknown method name {self.method.name!r}; expected one of "
-                              f"{', '.join(ALL_METHOD_NAMES)}")
+                              f"{', '.join(known)}")
         if self.method.name == DRAKE_DIFFIK:
             # Its gains come from method.clik; validate the shared parameters as well.
             dataclasses.replace(self.method, name=METHOD_NAMES[0]).validate()
@@ -251,11 +254,12 @@ class ConstrainedClik(JointPositionController):
                          q_initial=q_initial)
         n = self._n
         self._method = self._config.method
+        method = get_method(self._method.name)
         self._gains = np.repeat(self._descriptor_gains(), 3)
         self._targets = _redirect_targets(robot, self._task_names)
         self._pair_keys = tuple(pair.name for pair in robot.collision_pairs)
         self._pair_index = {key: j for j, key in enumerate(self._pair_keys)}
-        self._jacobian_distance = self._influence_distance()
+        self._jacobian_distance = method.influence_distance(self._method)
         # Broad-phase culling: pairs beyond the influence distance take no part in the
         # method, so their distances are not computed; pair_distance reports them as the
         # influence distance (a lower bound, kept finite). The unconstrained clik still
@@ -271,7 +275,7 @@ class ConstrainedClik(JointPositionController):
         # abstract Python value): [valid flag, |∂H/∂q| (n)] and, per checked pair,
         # [valid flag, |∂P_j/∂q| (n)]. The QP step has no Δ rule, so no history to copy
         # at every update.
-        if self._method.name != "constrained_qp":
+        if not method.qp_update:
             self._history_H_index = self.DeclareDiscreteState(1 + n)
             self._history_P_index = self.DeclareDiscreteState(self._np * (1 + n))
 
@@ -282,7 +286,7 @@ class ConstrainedClik(JointPositionController):
         self.DeclareStateOutputPort("weights", self._weights_index)
         self._declare_task_outputs()  # task_error, counters
 
-        update = self._update_qp if self._method.name == "constrained_qp" else self._update
+        update = self._update_qp if method.qp_update else self._update
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, update)
 
     # -- accessors (the shared ones are in JointPositionController) ------------------
@@ -292,21 +296,6 @@ class ConstrainedClik(JointPositionController):
         return self._targets
 
     # -- calculations ----------------------------------------------------------------
-    def _influence_distance(self) -> float:
-        """Distance below which pairs enter the constraint terms of the method [m]."""
-        m = self._method
-        if m.name == "clik":
-            return -np.inf
-        if m.name == "weighting":
-            return m.weighting.influence_distance
-        if m.name == "gradient_projection":
-            return m.gradient_projection.influence_distance
-        if m.name == "virtual_surface":
-            return m.virtual_surface.critical_distance
-        if m.name == "constrained_qp":
-            return m.constrained_qp.influence_distance
-        return max(m.weighting.influence_distance, m.hybrid_critical_distance)
-
     def _read_history(self, context: Context) -> StepHistory:
         """The per-pair Δ-rule history (keyed by pair name) from the discrete state.
 

@@ -1,0 +1,28 @@
+"""Method ``clik``: the unconstrained CLIK of eqs 7-8 with W = I (the paper's baseline)."""
+
+import numpy as np
+
+from cclik_drake.core.methods.base import (
+    EMPTY_HISTORY,
+    CheckedInput,
+    Method,
+    StepHistory,
+    StepInput,
+    StepResult,
+    damping,
+    weighted_step,
+)
+
+__all__ = ["Clik"]
+
+
+class Clik(Method):
+    """q̇ = J*_{W=I} (ẋ_r + K e) (eqs 7-8); no pair takes part."""
+
+    name = "clik"
+
+    def solve(self, config, x: CheckedInput, inp: StepInput,
+              history: StepHistory) -> StepResult:
+        """Eq 7 with the damped pseudo-inverse of eq 8."""
+        w = np.ones(x.J.shape[1])
+        return weighted_step(x, w, damping(config.clik, x, w), EMPTY_HISTORY)
