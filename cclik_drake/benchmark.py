@@ -143,7 +143,7 @@ class BenchOptions:
 
     def validate(self) -> None:
         """Raise ConfigError for impossible options."""
-        from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
+        from cclik_drake.controller_config import ALL_METHOD_NAMES
 
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
@@ -202,7 +202,7 @@ class BenchResult:
 
 def bench_methods() -> tuple[str, ...]:
     """:data:`BENCH_METHODS` that this version of the package has, in table order."""
-    from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
+    from cclik_drake.controller_config import ALL_METHOD_NAMES
 
     return tuple(m for m in BENCH_METHODS if m in ALL_METHOD_NAMES)
 
@@ -293,9 +293,8 @@ def _scenario(job: Mapping[str, Any]):
 
 def _reference(scenario):
     """The scenario's task-descriptor references (as :func:`run_scenario` makes them)."""
-    from cclik_drake.model import load_robot_model
+    from cclik_drake.model import load_robot_model, resolve_model_path
     from cclik_drake.runner import make_scenario_reference
-    from cclik_drake.scenario import resolve_model_path
 
     _, robot = load_robot_model(model_path=resolve_model_path(scenario.model),
                                 obstacles=scenario.obstacles)
@@ -641,7 +640,7 @@ def _default_configs() -> dict[str, Any]:
     """The controller defaults every run used (methods are run at their defaults)."""
     import dataclasses
 
-    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
+    from cclik_drake.controller_config import ConstrainedClikConfig
 
     return dataclasses.asdict(ConstrainedClikConfig())
 

@@ -34,10 +34,10 @@ import numpy as np
 from cclik_drake.exceptions import ConfigError
 
 if TYPE_CHECKING:
+    from cclik_drake.controller_config import ConstrainedClikConfig
     from cclik_drake.model import Obstacle
     from cclik_drake.motion.reference import ReferenceTrajectory
     from cclik_drake.scenario import Scenario
-    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 
 __all__ = ["BareLoopResult", "run_bare_diffik", "run_bare_diffik_scenario"]
 
@@ -226,10 +226,9 @@ def run_bare_diffik_scenario(scenario: Scenario, *, reference: ReferenceTrajecto
     """
     from dataclasses import replace
 
-    from cclik_drake.model import load_robot_model
+    from cclik_drake.controller_config import DRAKE_DIFFIK
+    from cclik_drake.model import load_robot_model, resolve_model_path
     from cclik_drake.runner import _initial_pose, make_scenario_reference
-    from cclik_drake.scenario import resolve_model_path
-    from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK
 
     scenario.validate()
     model_path = resolve_model_path(scenario.model)

@@ -56,7 +56,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.motion.descriptors import DESCRIPTORS
-from cclik_drake.paths import DEFAULT_MODEL_PATH
+from cclik_drake.paths import DEFAULT_MODEL_PATH, resolve_data_path
 from cclik_drake.robot_builder import add_described_robot, apply_collision_pairs
 from cclik_drake.robot_description import (
     RobotDescription,
@@ -430,10 +430,17 @@ class RobotModel:
 def resolve_model_path(model_path: str | Path | None = None) -> Path:
     """Return the model file to load: ``model_path`` or the bundled ``asimo.sdf``.
 
+    ``None`` or ``""`` (a scenario's empty ``model`` field) is the bundled model; a
+    relative path absent from the working folder is the shipped file of that name
+    (:func:`~cclik_drake.paths.resolve_data_path`).
+
     Raises:
         ModelError: The file does not exist or is not a regular file.
     """
-    path = DEFAULT_MODEL_PATH if model_path is None else Path(model_path).expanduser()
+    if model_path is None or not str(model_path):
+        path = DEFAULT_MODEL_PATH
+    else:
+        path = resolve_data_path(model_path)
     if path.is_dir():
         raise ModelError(f"robot model {path} is a directory; expected an SDFormat (.sdf) or "
                          "URDF file")

@@ -11,16 +11,16 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from cclik_drake.controller_config import ConstrainedClikConfig
 from cclik_drake.exceptions import ConfigError, InputFileError
-from cclik_drake.model import Obstacle
-from cclik_drake.paths import DEFAULT_MODEL_PATH, motions_dir, resolve_data_path
+from cclik_drake.model import Obstacle, resolve_model_path
+from cclik_drake.paths import motions_dir
 from cclik_drake.robot_description import (
     DEFAULT_ROBOT,
     RobotDescription,
     load_robot_description,
     resolve_robot,
 )
-from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 from cclik_drake.typed_yaml import load_typed_yaml, read_yaml_mapping
 
 __all__ = [
@@ -140,13 +140,6 @@ class Scenario:
         for obstacle in self.obstacles:
             obstacle.make_shape()
             obstacle.pose()
-
-
-def resolve_model_path(model: str) -> Path:
-    """The model file of a scenario's ``model`` field (empty: the bundled model)."""
-    if not model:
-        return DEFAULT_MODEL_PATH
-    return resolve_data_path(model)
 
 
 def resolve_robot_model(scenario: "Scenario") -> "Path | RobotDescription":

@@ -28,11 +28,11 @@ from cclik_drake.diagram_render import (
     synthetic_reference,
 )
 from cclik_drake.exceptions import InputFileError
-from cclik_drake.model import load_robot_model
+from cclik_drake.model import load_robot_model, resolve_model_path
 from cclik_drake.paths import DATA_ROOT, DEFAULT_MODEL_PATH, PROJECT_ROOT, resolve_data_path
 from cclik_drake.run_record import RunRecord
 from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
-from cclik_drake.scenario import Scenario, load_scenario, load_scenarios, resolve_model_path
+from cclik_drake.scenario import Scenario, load_scenario, load_scenarios
 
 TEST_SCENARIOS = PROJECT_ROOT / "tests" / "scenarios_test.yaml"
 PAPER = DIAGRAMS_DIR / "paper_experiments.yaml"

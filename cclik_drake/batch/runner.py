@@ -89,7 +89,8 @@ def batch_settings(options: BatchOptions) -> tuple[dict[str, Any], str]:
     Everything of the resolved scenario except the motion, the export formats and the
     robot model file's content hash (so editing the model redoes the clips).
     """
-    from cclik_drake.scenario import resolve_model_path, scenario_to_dict
+    from cclik_drake.model import resolve_model_path
+    from cclik_drake.scenario import scenario_to_dict
 
     full = scenario_to_dict(options.scenario)
     full.pop("motion", None)

@@ -8,8 +8,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from cclik_drake.controller_config import ALL_METHOD_NAMES, DRAKE_DIFFIK, ConstrainedClikConfig
 from cclik_drake.core.methods import DEFAULT_METHOD
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.paths import resolve_data_path
@@ -19,11 +19,6 @@ from cclik_drake.scenario import (
     apply_setting,
     load_scenario,
 )
-from cclik_drake.systems.constrained_clik import ALL_METHOD_NAMES
-from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK
-
-if TYPE_CHECKING:
-    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 
 __all__ = [
     "add_controller_options",

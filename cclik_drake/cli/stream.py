@@ -135,9 +135,8 @@ def run(args: argparse.Namespace) -> int:
     if args.meshcat:
         from pydrake.geometry import Meshcat
 
-        from cclik_drake.model import load_robot_model
+        from cclik_drake.model import load_robot_model, resolve_model_path
         from cclik_drake.replay import robot_camera_view, set_camera_view
-        from cclik_drake.scenario import resolve_model_path
 
         meshcat = Meshcat()
         # Open on the robot in its neutral pose (where streaming starts), not on

@@ -15,8 +15,8 @@ control"; this subpackage runs it live:
   injection (``cclik-drake send``).
 * :mod:`~cclik_drake.online.latency_bench`: the latency / real-time benchmark.
 
-The Drake systems are :class:`cclik_drake.systems.live_reference_source.LiveReferenceSource`
-and :class:`cclik_drake.systems.command_sender.CommandSender`. Only the protocol and the
+The Drake systems are :class:`cclik_drake.online.live_reference_source.LiveReferenceSource`
+and :class:`cclik_drake.online.command_sender.CommandSender`. Only the protocol and the
 transport are imported here; import the other modules explicitly.
 """
 

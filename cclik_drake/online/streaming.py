@@ -40,6 +40,8 @@ from cclik_drake.online.authentication import (
     is_loopback,
     load_key,
 )
+from cclik_drake.online.command_sender import CommandSender, CommandSenderConfig
+from cclik_drake.online.live_reference_source import LiveReferenceSource
 from cclik_drake.online.online_reference import (
     MODES,
     OnlineReference,
@@ -57,10 +59,8 @@ from cclik_drake.online.transport import (
 )
 from cclik_drake.runner import robot_dimensions
 from cclik_drake.scenario import Scenario, resolve_robot_model
-from cclik_drake.systems.command_sender import CommandSender, CommandSenderConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClik
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
-from cclik_drake.systems.live_reference_source import LiveReferenceSource
 
 __all__ = [
     "DEFAULT_LISTEN",

@@ -3,7 +3,7 @@
 The streaming diagram never touches a socket from a Drake callback except to *send*: a
 :class:`UdpReceiver` thread puts every datagram, stamped with its arrival time
 (:func:`wall_clock`), into a :class:`DatagramQueue`, and the
-:class:`~cclik_drake.systems.live_reference_source.LiveReferenceSource` drains that queue
+:class:`~cclik_drake.online.live_reference_source.LiveReferenceSource` drains that queue
 in its periodic update. Tests inject datagrams with :class:`InMemoryPoseSource` instead.
 """
 

@@ -2,29 +2,28 @@
 the virtual surface of eq 24, and the baselines)."""
 
 
-import dataclasses
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import Context, Diagram, State
 
+from cclik_drake.controller_config import (
+    ALL_METHOD_NAMES,
+    DRAKE_DIFFIK,
+    ConstrainedClikConfig,
+)
 from cclik_drake.core.constrained_qp import QpStep, build_qp, solve_qp
 from cclik_drake.core.methods import (
-    METHOD_NAMES,
-    MethodConfig,
     StepHistory,
     StepInput,
     clik_step,
     get_method,
-    method_names,
 )
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.model import RobotModel, load_robot_model, task_set
+from cclik_drake.model import RobotModel, load_robot_model
 from cclik_drake.systems.controller_base import JointPositionController
-from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK, DrakeDiffIkConfig
 
 __all__ = [
     "ALL_METHOD_NAMES",
@@ -32,75 +31,6 @@ __all__ = [
     "ConstrainedClikConfig",
     "make_constrained_clik",
 ]
-
-#: Every valid ``clik.method.name``: the core methods (:data:`METHOD_NAMES`, run by
-#: :class:`ConstrainedClik`) and ``"drake_diffik"`` (Drake's differential IK, run by
-#: :class:`cclik_drake.systems.drake_diffik.DrakeDiffIk`).
-ALL_METHOD_NAMES: tuple[str, ...] = (*METHOD_NAMES, DRAKE_DIFFIK)
-
-
-@dataclass
-class ConstrainedClikConfig:
-    """Parameters of the :class:`ConstrainedClik` system (YAML-loadable)."""
-
-    # Controller rate [Hz]; q is advanced by explicit integration every 1/rate seconds.
-    rate: float = 200.0
-    # Number of task descriptors: 8 (over-constrained) or 4 (waist, neck, wrists).
-    num_tasks: int = 8
-    # Explicit descriptor names; overrides num_tasks when non-empty.
-    task_names: list[str] = field(default_factory=list)
-    # The method and its parameters (clik, weighting, gradient_projection,
-    # virtual_surface, hybrid, or drake_diffik: Drake's differential IK, which uses
-    # method.clik.gains and the drake_diffik recipe below).
-    method: MethodConfig = field(default_factory=MethodConfig)
-    # Recipe of Drake's DifferentialInverseKinematicsSystem (method "drake_diffik" only).
-    drake_diffik: DrakeDiffIkConfig = field(default_factory=DrakeDiffIkConfig)
-    # Per-descriptor feedback gain overrides [1/s], descriptor name -> gain; the default
-    # gain is method.clik.gains.
-    task_gains: dict[str, float] = field(default_factory=dict)
-    # Joint-velocity limit as a fraction of the model's velocity limits [-]; 0 disables
-    # it. It acts after the method has shaped q̇ with W (eq 8): joints over their limit
-    # are saturated and the task is re-solved with the remaining joints and the same W
-    # (core.clik.saturate_joint_velocity), so joints the weighting slowed stay slow and
-    # the others keep tracking. Where saturation would let a pair inside the virtual
-    # surface's critical distance approach faster, and for gradient projection, the
-    # velocity is instead scaled down uniformly (direction kept), which preserves the
-    # collision guarantees. A final uniform scaling enforces the limit in every case.
-    joint_velocity_limit_scale: float = 1.0
-    # Close the loop on the measured joint state (input port measured_state) instead of
-    # the internal integrated state.
-    feedback_from_measured: bool = False
-
-    def resolved_task_names(self) -> tuple[str, ...]:
-        """The descriptor names in stacking order."""
-        return task_set(self.task_names if self.task_names else self.num_tasks)
-
-    def validate(self) -> None:
-        """Raise ConfigError on invalid values."""
-        if not np.isfinite(self.rate) or self.rate <= 0:
-            raise ConfigError(f"clik.rate must be a positive number of Hz, got {self.rate}")
-        if self.joint_velocity_limit_scale < 0:
-            raise ConfigError("clik.joint_velocity_limit_scale must be >= 0, got "
-                              f"{self.joint_velocity_limit_scale}")
-        names = self.resolved_task_names()
-        unknown = sorted(set(self.task_gains) - set(names))
-        if unknown:
-            raise ConfigError(f"clik.task_gains names descriptors not in the task set: "
-                              f"{unknown}; task set is {list(names)}")
-        for name, gain in self.task_gains.items():
-            if not np.isfinite(gain) or gain < 0:
-                raise ConfigError(f"clik.task_gains[{name}] must be >= 0, got {gain}")
-        known = (*method_names(), DRAKE_DIFFIK)
-        if self.method.name not in known:
-            raise ConfigError(f"unknown method name {self.method.name!r}; expected one of "
-                              f"{', '.join(known)}")
-        if self.method.name == DRAKE_DIFFIK:
-            # Its gains come from method.clik; validate the shared parameters as well.
-            dataclasses.replace(self.method, name=METHOD_NAMES[0]).validate()
-            self.drake_diffik.validate()
-        else:
-            self.method.validate()
-
 
 def _redirect_targets(robot: RobotModel, task_names: Sequence[str]) -> list[list[tuple]]:
     """Which descriptors can move each checked pair apart (for the virtual surface).

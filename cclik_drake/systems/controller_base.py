@@ -1,13 +1,10 @@
 """The part of the two fixed-rate IK controllers (:class:`ConstrainedClik`,
 :class:`DrakeDiffIk`) that does not depend on how the joint velocity is computed."""
 
-# No yaml-loaded dataclass lives here, so postponed annotations are safe (and let the
-# config type be named without importing constrained_clik, which imports this module).
 from __future__ import annotations
 
 import logging
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -22,13 +19,11 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
+from cclik_drake.controller_config import ConstrainedClikConfig
 from cclik_drake.core.clik import limit_joint_velocity
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel
 from cclik_drake.systems.robot_kinematics import RobotKinematics
-
-if TYPE_CHECKING:
-    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
 
 __all__ = ["JointPositionController"]
 

@@ -25,14 +25,11 @@ through a ``SceneGraphCollisionChecker`` restricted to the checked pairs).
 import contextlib
 import ctypes
 import logging
-import math
 import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.common import Parallelism
@@ -56,7 +53,14 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
-from cclik_drake.exceptions import ConfigError, ModelError
+from cclik_drake.controller_config import (
+    COMMAND_MODES,
+    DRAKE_DIFFIK,
+    NOMINAL_POSTURES,
+    ConstrainedClikConfig,
+    DrakeDiffIkConfig,
+)
+from cclik_drake.exceptions import ModelError
 
 # The helpers below are what add_robot_model does to a plant around Finalize.
 # RobotDiagramBuilder owns its plant, so add_robot_model itself cannot be used; sharing
@@ -72,9 +76,6 @@ from cclik_drake.robot_builder import add_described_robot
 from cclik_drake.robot_description import RobotDescription
 from cclik_drake.systems.controller_base import JointPositionController
 
-if TYPE_CHECKING:
-    from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
-
 __all__ = [
     "COMMAND_MODES",
     "DRAKE_DIFFIK",
@@ -88,96 +89,10 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-DRAKE_DIFFIK = "drake_diffik"
-"""Method name (``clik.method.name``) that selects :class:`DrakeDiffIk`."""
-
-NOMINAL_POSTURES = ("initial", "current", "neutral")
-"""Valid :attr:`DrakeDiffIkConfig.nominal_posture` values."""
-
-COMMAND_MODES = ("velocity", "pose")
-"""Valid :attr:`DrakeDiffIkConfig.command` values."""
-
 # Position-only axis mask of a goal frame: [wx, wy, wz, vx, vy, vz].
 _POSITION_MASK = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 # Stand-in for "no limit" where Drake needs a finite number [m/s or rad/s].
 _UNLIMITED_SPEED = 1e3
-
-
-@dataclass
-class DrakeDiffIkConfig:
-    """Recipe of Drake's ``DifferentialInverseKinematicsSystem`` (method ``drake_diffik``).
-
-    The defaults are the tuning a user would arrive at for this retargeting problem
-    (see :class:`DrakeDiffIk`): the task command is the paper's CLIK command
-    ``ẋ_r + K e`` (same gains as every other method), the influence distance is the
-    weighting method's 0.15 m and the safety distance a 2 mm margin.
-    """
-
-    # Weight G of the LeastSquaresCost on the task-frame velocities [s²/m²]; Drake advises
-    # ~100x the (unit-weight) JointCenteringCost so the posture term cannot fight the task.
-    cartesian_qp_weight: float = 100.0
-    # Gain k_p of the JointCenteringCost pulling the null space towards the nominal
-    # posture [1/s]; 0 leaves only a minimum-norm null-space velocity.
-    posture_gain: float = 1.0
-    # Nominal posture of the JointCenteringCost: "initial" (the controller's initial,
-    # normally settled, pose), "current" (q itself: a minimum-norm null-space velocity,
-    # like a pseudo-inverse) or "neutral" (the model's default pose).
-    nominal_posture: str = "initial"
-    # Signed distance phi_s every checked pair must keep after a step [m]. With 0 the
-    # linearised constraint holds pairs at contact and OSQP's tolerance leaves
-    # -0.01..-0.2 mm penetrations in up to 14% of the frames of the shared clips; 2 mm
-    # is the smallest margin tried (0, 1, 2, 5 mm) with none, at < 0.02 cm RMS cost.
-    safety_distance: float = 0.002
-    # Pairs farther apart than this get no collision constraint row [m] (the weighting
-    # method's influence distance).
-    influence_distance: float = 0.15
-    # JointVelocityLimitConstraint: distance to a position limit at which the velocity
-    # towards it is zero [rad or m].
-    joint_limit_min_margin: float = 0.0025
-    # ... and from which on the full velocity limit applies [rad or m].
-    joint_limit_influence_margin: float = 0.1
-    # Task command: "velocity" feeds V_d = ẋ_r + K (x_r - x) with the controller's gains
-    # K (the CLIK command of eq 7); "pose" feeds the reference positions and lets Drake
-    # infer V_d = K_VX (x_r - x) / dt (no feed-forward).
-    command: str = "velocity"
-    # K_VX of the "pose" command [-] (1: reach the reference in one step).
-    pose_gain: float = 1.0
-    # Clamp on each component of the inferred V_d of the "pose" command [m/s].
-    pose_speed_limit: float = 3.0
-
-    def validate(self) -> None:
-        """Raise ConfigError naming the field when a value is out of range."""
-
-        def require(ok: bool, what: str, value: object) -> None:
-            if not ok:
-                raise ConfigError(f"expected clik.drake_diffik.{what}, got {value!r}")
-
-        def finite(x: object) -> bool:
-            return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-
-        require(finite(self.cartesian_qp_weight) and self.cartesian_qp_weight > 0,
-                "cartesian_qp_weight > 0", self.cartesian_qp_weight)
-        require(finite(self.posture_gain) and self.posture_gain >= 0,
-                "posture_gain >= 0 [1/s]", self.posture_gain)
-        require(self.nominal_posture in NOMINAL_POSTURES,
-                f"nominal_posture one of {', '.join(NOMINAL_POSTURES)}", self.nominal_posture)
-        require(finite(self.safety_distance), "safety_distance finite [m]",
-                self.safety_distance)
-        require(finite(self.influence_distance)
-                and self.influence_distance > max(self.safety_distance, 0.0),
-                "influence_distance > max(safety_distance, 0) [m]", self.influence_distance)
-        require(finite(self.joint_limit_min_margin) and self.joint_limit_min_margin >= 0,
-                "joint_limit_min_margin >= 0", self.joint_limit_min_margin)
-        require(finite(self.joint_limit_influence_margin)
-                and self.joint_limit_influence_margin > self.joint_limit_min_margin,
-                "joint_limit_influence_margin > joint_limit_min_margin",
-                self.joint_limit_influence_margin)
-        require(self.command in COMMAND_MODES,
-                f"command one of {', '.join(COMMAND_MODES)}", self.command)
-        require(finite(self.pose_gain) and self.pose_gain > 0, "pose_gain > 0",
-                self.pose_gain)
-        require(finite(self.pose_speed_limit) and self.pose_speed_limit > 0,
-                "pose_speed_limit > 0 [m/s]", self.pose_speed_limit)
 
 
 @contextlib.contextmanager
@@ -451,13 +366,11 @@ class DrakeDiffIk(JointPositionController):
     # The shared warnings and debug messages keep this module's logger name.
     _log = _log
 
-    def __init__(self, *, config: "ConstrainedClikConfig | None" = None,
+    def __init__(self, *, config: ConstrainedClikConfig | None = None,
                  model_path: str | Path | RobotDescription | None = None,
                  obstacles: Sequence[Obstacle] = (),
                  q_initial: np.ndarray | None = None) -> None:
         if config is None:
-            from cclik_drake.systems.constrained_clik import ConstrainedClikConfig
-
             config = ConstrainedClikConfig()
             config.method.name = DRAKE_DIFFIK
         config.validate()

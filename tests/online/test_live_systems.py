@@ -10,12 +10,12 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import Simulator
 
 from cclik_drake.exceptions import ConfigError
+from cclik_drake.online.command_sender import CommandSender, CommandSenderConfig
+from cclik_drake.online.live_reference_source import LiveReferenceSource
 from cclik_drake.online.online_reference import OnlineReference, stats_dict
 from cclik_drake.online.protocol import encode_pose, parse_command
 from cclik_drake.online.streaming import StreamConfig, build_streaming_diagram, stream
 from cclik_drake.online.transport import InMemoryPoseSource, InMemorySink, ReceivedDatagram
-from cclik_drake.systems.command_sender import CommandSender, CommandSenderConfig
-from cclik_drake.systems.live_reference_source import LiveReferenceSource
 from tests.online.helpers import clip_frame
 
 PERIOD = 0.005
