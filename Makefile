@@ -19,7 +19,7 @@ PYTEST_ARGS ?=
 # X.Y of the environment's interpreter, if the environment exists.
 VENV_PYVER := $(shell test -x $(PY) && $(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)
 
-.PHONY: demo test view bench clean venv-mismatch
+.PHONY: demo test view clean venv-mismatch
 
 # An existing environment of another Python version is out of date whatever its stamp says.
 ifneq ($(VENV_PYVER),$(PYVER))

@@ -264,7 +264,7 @@ def _quiet_worker() -> None:
 
 def _controller_counters(run) -> np.ndarray:
     """Final ``counters`` output of the controller of a finished ScenarioRun."""
-    clik = run.handles.clik
+    clik = run.handles.controller
     context = clik.GetMyContextFromRoot(run.simulator.get_context())
     return np.asarray(clik.GetOutputPort("counters").Eval(context), dtype=float)
 

@@ -54,10 +54,9 @@ class DrakeDiffIkConfig:
     # normally settled, pose), "current" (q itself: a minimum-norm null-space velocity,
     # like a pseudo-inverse) or "neutral" (the model's default pose).
     nominal_posture: str = "initial"
-    # Signed distance phi_s every checked pair must keep after a step [m]. With 0 the
-    # linearised constraint holds pairs at contact and OSQP's tolerance leaves
-    # -0.01..-0.2 mm penetrations in up to 14% of the frames of the shared clips; 2 mm
-    # is the smallest margin tried (0, 1, 2, 5 mm) with none, at < 0.02 cm RMS cost.
+    # Signed distance phi_s every checked pair must keep after a step [m]. A small
+    # positive margin absorbs OSQP's tolerance: with 0 the linearised constraint holds
+    # pairs at contact and the solver's residual leaves them 0.01-0.2 mm inside.
     safety_distance: float = 0.002
     # Pairs farther apart than this get no collision constraint row [m] (the weighting
     # method's influence distance).

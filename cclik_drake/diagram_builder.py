@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -26,9 +25,9 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from cclik_drake.controller_config import DRAKE_DIFFIK
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import (
-    Obstacle,
     RobotModel,
     add_robot_model,
     load_robot_model,
@@ -37,7 +36,7 @@ from cclik_drake.model import (
 from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.robot_builder import add_described_robot
 from cclik_drake.scenario import Scenario, resolve_robot_model
-from cclik_drake.systems.constrained_clik import ConstrainedClik
+from cclik_drake.systems.controller_base import JointPositionController
 from cclik_drake.systems.controllers import make_controller
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
 
@@ -56,7 +55,9 @@ class ScenarioDiagram(NamedTuple):
 
     Attributes:
         diagram: The built diagram (name ``cclik_scenario``).
-        clik: The ConstrainedClik controller.
+        controller: The controller: ConstrainedClik, or DrakeDiffIk for method
+            ``drake_diffik`` (same ports; system name ``constrained_clik`` or
+            ``drake_diffik``).
         clik_robot: Handles of the controller's own plant and scene graph.
         servo_robot: Handles of the simulated servo plant, or None without servos.
         loggers: VectorLogSinks by name: ``q``, ``x_ref``, ``x``, ``pair_distance``,
@@ -67,15 +68,20 @@ class ScenarioDiagram(NamedTuple):
     """
 
     diagram: Diagram
-    clik: ConstrainedClik
+    controller: JointPositionController
     clik_robot: RobotModel
     servo_robot: RobotModel | None
     loggers: dict[str, VectorLogSink]
     reference: ReferenceTrajectory
     meshcat_visualizer: MeshcatVisualizer | None
 
+    @property
+    def clik(self) -> JointPositionController:
+        """The former name of :attr:`controller`."""
+        return self.controller
 
-def settle_initial_pose(clik: ConstrainedClik, reference: ReferenceTrajectory,
+
+def settle_initial_pose(clik: JointPositionController, reference: ReferenceTrajectory,
                         settle_time: float) -> np.ndarray:
     """Run the controller on the reference's first frame (zero velocity) for a while.
 
@@ -146,16 +152,15 @@ def scale_controller_gains(plant: MultibodyPlant, scale: float) -> None:
 def add_display_geometry(
     builder: DiagramBuilder,
     model_path: str | os.PathLike[str],
-    obstacles: Sequence[Obstacle],
 ) -> tuple[SceneGraph, MultibodyPositionToGeometryPose]:
     """Add a scene graph posed from the commanded q (no dynamics) for visualisation.
 
-    Used when there is no servo plant whose scene graph could be shown instead.
+    Used when there is no servo plant whose scene graph could be shown instead; only
+    the robot is drawn (not the scenario's obstacles).
 
     Args:
         builder: Receives the systems ``display_scene_graph`` and ``display_pose``.
         model_path: The robot (description or model file, see ``add_robot_model``).
-        obstacles: The scenario's obstacles. Currently not drawn (only the robot is).
 
     Returns:
         The scene graph and the pose converter; the caller connects the commanded
@@ -194,7 +199,8 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
                                              obstacles=scenario.obstacles,
                                              q_initial=q_initial))
     clik_robot = clik.robot
-    clik.set_name("constrained_clik")
+    clik.set_name(DRAKE_DIFFIK if scenario.clik.method.name == DRAKE_DIFFIK
+                  else "constrained_clik")
     if tuple(reference.task_names) != clik.task_names:
         raise ModelError(f"reference descriptors {list(reference.task_names)} differ from "
                          f"the controller's task set {list(clik.task_names)}")
@@ -275,8 +281,7 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     visualizer = None
     if meshcat is not None and scenario.visualization.meshcat:
         if illustration_scene_graph is None:
-            illustration_scene_graph, to_pose = add_display_geometry(
-                builder, model_path, scenario.obstacles)
+            illustration_scene_graph, to_pose = add_display_geometry(builder, model_path)
             builder.Connect(clik.get_commanded_position_output_port(),
                             to_pose.get_input_port())
         params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="illustration",
@@ -293,7 +298,7 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
 
     diagram = builder.Build()
     diagram.set_name("cclik_scenario")
-    return ScenarioDiagram(diagram=diagram, clik=clik, clik_robot=clik_robot,
+    return ScenarioDiagram(diagram=diagram, controller=clik, clik_robot=clik_robot,
                            servo_robot=servo_robot, loggers=loggers, reference=reference,
                            meshcat_visualizer=visualizer)
 

@@ -66,7 +66,6 @@ from cclik_drake.robot_description import (
 )
 
 __all__ = [
-    "DESCRIPTOR_NAMES",
     "NUM_POSITIONS",
     "OBSTACLE_SHAPES",
     "TASK_SETS",
@@ -85,11 +84,8 @@ __all__ = [
 
 _logger = logging.getLogger(__name__)
 
-DESCRIPTOR_NAMES: tuple[str, ...] = DESCRIPTORS
-"""The eight upper-body task descriptors of the paper (Fig. 2), in a fixed order."""
-
 TASK_SETS: dict[int, tuple[str, ...]] = {
-    8: DESCRIPTOR_NAMES,
+    8: DESCRIPTORS,
     4: ("waist", "neck", "left_wrist", "right_wrist"),
 }
 """Named task sets: the over-constrained 8-descriptor case and the under-constrained 4."""
@@ -115,7 +111,7 @@ def task_set(n_or_names: int | str | Sequence[str]) -> tuple[str, ...]:
             comma-separated string (``"waist,left_wrist"``). Order is kept.
 
     Returns:
-        The descriptor names, each one of :data:`DESCRIPTOR_NAMES`.
+        The descriptor names, each one of :data:`DESCRIPTORS`.
 
     Raises:
         ConfigError: Unknown set size, unknown or repeated name, or an empty set; the
@@ -132,16 +128,16 @@ def task_set(n_or_names: int | str | Sequence[str]) -> tuple[str, ...]:
         n_or_names = int(n_or_names)
         if n_or_names not in TASK_SETS:
             raise ConfigError(f"unknown task set size {n_or_names}; valid sizes: {valid_sets} "
-                              f"(or explicit names from {', '.join(DESCRIPTOR_NAMES)})")
+                              f"(or explicit names from {', '.join(DESCRIPTORS)})")
         return TASK_SETS[n_or_names]
     names = tuple(n_or_names)
     if not names:
         raise ConfigError(f"empty task set; choose sizes {valid_sets} or names from "
-                          f"{', '.join(DESCRIPTOR_NAMES)}")
-    unknown = [n for n in names if n not in DESCRIPTOR_NAMES]
+                          f"{', '.join(DESCRIPTORS)}")
+    unknown = [n for n in names if n not in DESCRIPTORS]
     if unknown:
         raise ConfigError(f"unknown task descriptor(s) {', '.join(map(repr, unknown))}; "
-                          f"valid names: {', '.join(DESCRIPTOR_NAMES)}")
+                          f"valid names: {', '.join(DESCRIPTORS)}")
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
         raise ConfigError(f"task descriptor(s) repeated: {', '.join(repeated)}")
@@ -315,10 +311,10 @@ class RobotModel:
 
     @cached_property
     def task_frames(self) -> dict[str, Frame]:
-        """Descriptor name -> plant frame, for all of :data:`DESCRIPTOR_NAMES`."""
+        """Descriptor name -> plant frame, for all of :data:`DESCRIPTORS`."""
         frames = {}
         missing = []
-        for name in DESCRIPTOR_NAMES:
+        for name in DESCRIPTORS:
             frame_name = (self.frame_names or {}).get(name, name)
             if self.plant.HasFrameNamed(frame_name, self.model_instance):
                 frames[name] = self.plant.GetFrameByName(frame_name, self.model_instance)
@@ -390,7 +386,7 @@ class RobotModel:
         raise ModelError(f"no checked collision pair named {name!r}; {hint}")
 
     def descriptor_positions(self, plant_context: Context,
-                             names: Sequence[str] = DESCRIPTOR_NAMES) -> np.ndarray:
+                             names: Sequence[str] = DESCRIPTORS) -> np.ndarray:
         """World positions of task-descriptor frame origins.
 
         Args:
@@ -486,7 +482,7 @@ def add_joint_descriptor_frames(plant: MultibodyPlant, instance: ModelInstanceIn
     already are frames of ``instance`` (or are neither frame nor joint) are left alone.
     Must run before ``plant.Finalize()``.
     """
-    for name in DESCRIPTOR_NAMES:
+    for name in DESCRIPTORS:
         if plant.HasFrameNamed(name, instance) or not plant.HasJointNamed(name, instance):
             continue
         joint_frame = plant.GetJointByName(name, instance).frame_on_child()

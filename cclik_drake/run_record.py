@@ -25,7 +25,7 @@ key                           shape           meaning
 ``x_measured``                (N, nt, 3)      optional (servo runs): task positions from it [m]
 ``q_lower``, ``q_upper``      (nq,)           optional: joint position limits [rad]
 ``w_diag``                    (N, nq)         optional: diagonal of the weighting matrix W
-``clamp_count``               (N,)            optional: number of clamped joints (int)
+``clamp_count``               (N,)            optional: clamped steps so far (int)
 ============================  ==============  ===============================================
 
 Strings are stored as 0-d unicode arrays and name lists as 1-d unicode arrays. The
@@ -158,7 +158,9 @@ class RunRecord:
         q_lower: Optional lower joint limits, shape (nq,) [rad].
         q_upper: Optional upper joint limits, shape (nq,) [rad].
         w_diag: Optional diagonal of the weighting matrix per frame, shape (N, nq).
-        clamp_count: Optional number of clamped joints per frame, shape (N,).
+        clamp_count: Optional cumulative number of controller steps whose q was
+            clamped to the joint limits (a step counts once however many joints
+            it clamped), shape (N,).
     """
 
     t: np.ndarray

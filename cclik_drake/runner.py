@@ -68,12 +68,12 @@ def load_motion_clip(scenario: Scenario) -> MotionClip:
 
 def robot_dimensions(robot: RobotModel) -> RobotDimensions:
     """Descriptor positions of the robot's neutral pose (the scaling anchor)."""
-    from cclik_drake.model import DESCRIPTOR_NAMES
+    from cclik_drake.motion.descriptors import DESCRIPTORS
 
     context = robot.plant.CreateDefaultContext()
     robot.plant.SetPositions(context, robot.q_neutral)
-    positions = robot.descriptor_positions(context, DESCRIPTOR_NAMES)
-    return RobotDimensions(neutral_positions=dict(zip(DESCRIPTOR_NAMES, positions,
+    positions = robot.descriptor_positions(context, DESCRIPTORS)
+    return RobotDimensions(neutral_positions=dict(zip(DESCRIPTORS, positions,
                                                       strict=True)))
 
 
@@ -145,7 +145,7 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
     simulator.Initialize()
 
     started = time.perf_counter()
-    period = handles.clik.period
+    period = handles.controller.period
     chunk = max(period, 0.25)
     bar = None
     if progress:
@@ -185,7 +185,7 @@ def _dedupe(times: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_path: Path,
                  motion_path: str, reference: ReferenceTrajectory) -> RunRecord:
     robot = handles.clik_robot
-    nt = len(handles.clik.task_names)
+    nt = len(handles.controller.task_names)
     t, q = _dedupe(*_log_data(handles, context, "q"))
     series = {name: _dedupe(*_log_data(handles, context, name))[1]
               for name in handles.loggers if name != "q"}
@@ -200,8 +200,8 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
     params["resolved_model_path"] = str(robot.model_path)
     if robot.description is not None and robot.description.source:
         params["robot_description"] = robot.description.source
-    params["task_names"] = list(handles.clik.task_names)
-    params["controller_period_s"] = handles.clik.period
+    params["task_names"] = list(handles.controller.task_names)
+    params["controller_period_s"] = handles.controller.period
     if reference.cleanup is not None:
         # leading_frames_dropped, leading_time_dropped_s, motion_jumps (docs/motion_cleanup.md)
         params.update(reference.cleanup.to_params())
@@ -213,7 +213,7 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
         extra["x_measured"] = series["x_measured"].reshape(-1, nt, 3)
     return RunRecord(
         t=t, q=q, joint_names=np.array(robot.joint_names),
-        task_names=np.array(handles.clik.task_names),
+        task_names=np.array(handles.controller.task_names),
         x_ref=series["x_ref"].reshape(-1, nt, 3), x=series["x"].reshape(-1, nt, 3),
         pair_names=np.array([pair.name for pair in robot.collision_pairs]),
         pair_distance=series["pair_distance"], step_time_s=step_time,

@@ -26,7 +26,7 @@
 # block; the method parameters the paper states (collision potential rho = 1,
 # alpha = 50, beta = 2 "in all simulations"; d_c = 5 cm for the virtual surface and
 # 2.5 cm in the hybrid) are the anchor &paper_method, merged into each `method`.
-# Renderings of each scenario's diagram: diagrams/paper_experiments__<Name>.svg.
+# All 20 share one diagram structure, rendered once: diagrams/paper_experiments__Dance8Clik.svg.
 
 # Dance, 8 descriptors, plain CLIK: the unconstrained reference run of Figs 3 (top row)
 # and 4-7, where the left hand penetrates the torso.

@@ -1,4 +1,4 @@
-"""ConstrainedClik through its ports, in built diagrams and simulators (issue 3)."""
+"""ConstrainedClik through its ports, in built diagrams and simulators."""
 
 from __future__ import annotations
 

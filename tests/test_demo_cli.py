@@ -36,7 +36,7 @@ def test_demo_writes_runs_plots_and_replay(tmp_path, capsys):
     html = (out / "replay.html").read_text()
     assert html.lstrip().lower().startswith("<!doctype html>")
     assert "set_animation" in html or "base64" in html
-    # Opens on the robot (issue 13): a camera target is exported, and the follow script
+    # Opens on the robot: a camera target is exported, and the follow script
     # names a body the animation moves.
     import base64
     import json

@@ -235,7 +235,7 @@ def test_runs_a_slice_via_run_scenario():
     summary = summarize(record)
     assert summary.penetrating_frames == 0
     assert summary.step_time_median > 0
-    assert result.handles.clik.GetInputPort("reference_position").size() == 12
+    assert result.handles.controller.GetInputPort("reference_position").size() == 12
 
 
 def test_runs_a_real_clip_slice(shared_motions):

@@ -13,7 +13,7 @@ runs on SwiftShader, so no GPU or display is needed. The scene counts as loaded 
 * a screenshot differs from a screenshot of an *empty* Meshcat scene (same viewer,
   same camera) in a robot-sized region, and shows the robot's white body.
 
-The view (issue 13): the robot, framed from a three-quarter front view, fills most of
+The view: the robot, framed from a three-quarter front view, fills most of
 the picture's height around its middle, and still does after it has travelled 1.5 m
 (the camera follows it; without the follow script the same page loses it).
 """
@@ -304,7 +304,7 @@ def test_replay_screenshot_shows_robot(chromium, replay, empty_scene, tmp_path):
     # A standing robot: taller than wide, around the middle of the view.
     assert rows.max() - rows.min() > 0.15 * height
     assert abs(0.5 * (cols.min() + cols.max()) - 0.5 * width) < 0.25 * width
-    # Framed (issue 13): it fills most of the height and a fair part of the picture.
+    # Framed: it fills most of the height and a fair part of the picture.
     fraction, tall, centre = _robot_box(replay_px, empty_px)
     assert tall > 0.5, f"the robot spans only {tall:.0%} of the picture height"
     assert abs(centre - 0.5) < 0.15 and fraction > 0.05

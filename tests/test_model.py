@@ -14,7 +14,6 @@ from pydrake.systems.framework import DiagramBuilder
 
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import (
-    DESCRIPTOR_NAMES,
     NUM_POSITIONS,
     TASK_SETS,
     CollisionPair,
@@ -24,6 +23,7 @@ from cclik_drake.model import (
     load_robot_model,
     task_set,
 )
+from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.paths import DEFAULT_MODEL_PATH
 
 EXPECTED_JOINTS = (
@@ -214,7 +214,7 @@ def test_mass_and_dimensions_match_asimo(loaded):
 
 
 def test_task_sets():
-    assert task_set(8) == DESCRIPTOR_NAMES and len(DESCRIPTOR_NAMES) == 8
+    assert task_set(8) == DESCRIPTORS and len(DESCRIPTORS) == 8
     assert task_set(4) == ("waist", "neck", "left_wrist", "right_wrist") == TASK_SETS[4]
     assert task_set("4") == TASK_SETS[4]
     assert task_set(["left_wrist", "waist"]) == ("left_wrist", "waist")
@@ -233,7 +233,7 @@ def test_task_sets():
 
 def test_all_eight_task_frames_sit_where_documented(loaded):
     diagram, model, context = loaded
-    assert set(model.task_frames) == set(DESCRIPTOR_NAMES)
+    assert set(model.task_frames) == set(DESCRIPTORS)
     plant = model.plant
     bodies = {"waist": "torso", "neck": "torso",
               "left_shoulder": "left_upper_arm", "right_shoulder": "right_upper_arm",
@@ -243,7 +243,7 @@ def test_all_eight_task_frames_sit_where_documented(loaded):
         assert frame.body().name() == bodies[name]
         assert plant.GetFrameByName(name, model.model_instance).index() == frame.index()
     plant_context = _set_q(model, diagram, context)
-    p = dict(zip(DESCRIPTOR_NAMES, model.descriptor_positions(plant_context, DESCRIPTOR_NAMES),
+    p = dict(zip(DESCRIPTORS, model.descriptor_positions(plant_context, DESCRIPTORS),
                  strict=True))
     np.testing.assert_allclose(p["waist"], [0, 0, 0.78], atol=1e-12)
     assert p["neck"][2] > p["left_shoulder"][2] > p["left_elbow"][2] > p["left_wrist"][2]
@@ -537,7 +537,7 @@ def test_add_robot_model_without_finalize():
     builder = DiagramBuilder()
     model = add_robot_model(builder, finalize=False)
     assert not model.plant.is_finalized()
-    assert set(model.task_frames) == set(DESCRIPTOR_NAMES)
+    assert set(model.task_frames) == set(DESCRIPTORS)
     with pytest.raises(ModelError, match="Finalize"):
         _ = model.collision_pairs
     model.plant.Finalize()
@@ -576,7 +576,7 @@ def test_model_without_a_descriptor_frame_raises(tmp_path):
 def test_model_with_a_free_body_raises(tmp_path):
     # Any number of one-DOF joints is fine (other robots); a free (quaternion) body left
     # in a bare model file is not: q̇ ≠ v. A robot description replaces it (test_robots.py).
-    frames = "\n".join(f'<frame name="{n}" attached_to="b"/>' for n in DESCRIPTOR_NAMES)
+    frames = "\n".join(f'<frame name="{n}" attached_to="b"/>' for n in DESCRIPTORS)
     path = tmp_path / "tiny.sdf"
     path.write_text(f"""<?xml version="1.0"?>
 <sdf version="1.9"><model name="tiny">

@@ -1,4 +1,4 @@
-"""``cclik-drake retarget`` end to end: RUN.npz contents, shared clips, bad input (issue 4)."""
+"""``cclik-drake retarget`` end to end: RUN.npz contents, shared clips, bad input."""
 
 from __future__ import annotations
 

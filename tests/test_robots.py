@@ -1,4 +1,4 @@
-"""Robot descriptions (issue 14): ASIMO as a description, floating base chain, held joints,
+"""Robot descriptions: ASIMO as a description, floating base chain, held joints,
 STL collision meshes, pair discovery, H1/G1, and one-line errors for bad descriptions."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import pytest
 
 from cclik_drake.cli import main
 from cclik_drake.exceptions import ModelError
-from cclik_drake.model import DESCRIPTOR_NAMES, load_robot_model
+from cclik_drake.model import load_robot_model
+from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.paths import DEFAULT_MODEL_PATH, robots_dir
 from cclik_drake.robot_builder import BASE_JOINT_NAMES, discover_pairs
 
@@ -256,7 +257,7 @@ def test_h1_loads_with_legs_held():
     assert len(robot.collision_pairs) > 100
     context = robot.plant.CreateDefaultContext()
     p = robot.descriptor_positions(context)
-    assert p[DESCRIPTOR_NAMES.index("waist"), 2] == pytest.approx(1.036)
+    assert p[DESCRIPTORS.index("waist"), 2] == pytest.approx(1.036)
 
 
 @pytest.mark.parametrize("name, relative", [("unitree_h1", H1), ("unitree_g1", G1)])

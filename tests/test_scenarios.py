@@ -72,7 +72,7 @@ def test_shipped_scenario_loads_and_builds(path, name, meshcat):
     scenario = load_scenario(path, name)
     handles = build_scenario_diagram(scenario=scenario, reference=synthetic_reference(scenario),
                                      meshcat=meshcat)
-    assert handles.clik.task_names == scenario.clik.resolved_task_names()
+    assert handles.controller.task_names == scenario.clik.resolved_task_names()
     assert (handles.servo_robot is not None) == scenario.servo.enabled
     assert (handles.meshcat_visualizer is not None) == scenario.visualization.meshcat
     context = handles.diagram.CreateDefaultContext()
@@ -282,9 +282,12 @@ def test_renderings_are_current(expected):
     report = check_renderings(DIAGRAMS_DIR, expected=expected)
     assert report.current, (f"stale {report.stale}, missing {report.missing}, orphaned "
                             f"{report.orphaned}: run `cclik-drake scenario render`")
-    names = set(expected)
-    assert len(names) == sum(len(_names(p)) for p in shipped_scenario_files())
-    for dot_name in names:
+    # One rendering per distinct structure, its header naming every scenario it shows.
+    shown = sorted(name for text in expected.values()
+                   for name in diagram_render.rendered_scenarios(text))
+    assert shown == sorted(name for p in shipped_scenario_files() for name in _names(p))
+    assert len(expected) < len(shown)  # the paper's 20 scenarios share one structure
+    for dot_name in expected:
         assert (DIAGRAMS_DIR / dot_name).with_suffix(".svg").is_file()
 
 

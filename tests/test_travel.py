@@ -1,4 +1,4 @@
-"""Clips that travel (issue 13, part 3): the base is unbounded in the ground plane.
+"""Clips that travel: the base is unbounded in the ground plane.
 
 A synthetic walk is the embedded default motion with its whole skeleton carried 10 m
 diagonally (so both torso_x and torso_y go far past the old +-2 m limits), at a walking

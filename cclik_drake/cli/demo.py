@@ -131,8 +131,8 @@ def run(args: argparse.Namespace) -> int:
         def on_simulator(simulator, handles):
             # The live view opens on the robot in its initial pose (Meshcat's own
             # default is a distant side view).
-            clik_context = handles.clik.GetMyContextFromRoot(simulator.get_context())
-            q0 = handles.clik.get_commanded_position_output_port().Eval(clik_context)
+            clik_context = handles.controller.GetMyContextFromRoot(simulator.get_context())
+            q0 = handles.controller.get_commanded_position_output_port().Eval(clik_context)
             set_camera_view(meshcat, robot_camera_view(
                 q0, model_path=model_path, obstacles=scenario.obstacles))
             start_recording(handles, meshcat)

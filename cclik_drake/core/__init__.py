@@ -23,7 +23,6 @@ from cclik_drake.core.collision_weighting import (
     collision_potential_derivative,
     collision_weights,
     composite_weights,
-    distance_gradient,
 )
 from cclik_drake.core.gradient_projection import gradient_projection_velocity
 from cclik_drake.core.joint_limit_weighting import (
@@ -85,7 +84,6 @@ __all__ = [
     "composite_weights",
     "damping_schedule",
     "descriptor_gain_scale",
-    "distance_gradient",
     "expand_gains",
     "gradient_projection_velocity",
     "gradient_weights",

@@ -1,4 +1,5 @@
-"""Collision potential, distance gradients and the collision weighting matrix (eqs 11-23)."""
+"""Collision potential and the collision weighting matrix (eqs 11-12, 15-23); the distance
+gradients of eqs 13-14 come from ``cclik_drake.systems.robot_kinematics``."""
 
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ __all__ = [
     "collision_potential_derivative",
     "collision_weights",
     "composite_weights",
-    "distance_gradient",
 ]
 
 # Distance below which eqs 17-18 are evaluated at the floor instead [m]: a touching or
@@ -25,9 +25,6 @@ DEFAULT_DISTANCE_FLOOR = 1e-3
 
 # Largest diagonal entry of the composite W (eq 22) [-]; keeps eq 8's solve finite.
 MAX_WEIGHT = 1e10
-
-# Distances and point separations at or below this are "degenerate" for eq 13 [m].
-_DEGENERATE_DISTANCE = 1e-9
 
 
 def _check_potential_parameters(rho: float, alpha: float, beta: float, d_floor: float) -> None:
@@ -131,81 +128,6 @@ def collision_potential_derivative(
     return _as_output(slope)
 
 
-def distance_gradient(
-    J_a: ArrayLike,
-    p_a: ArrayLike,
-    p_b: ArrayLike,
-    J_b: ArrayLike | None,
-    normal: ArrayLike | None = None,
-    distance: float | None = None,
-) -> NDArray[np.float64]:
-    """Gradient of a pair's minimum distance, :math:`\\partial d/\\partial q` (eqs 13, 14).
-
-    .. math::
-
-        \\frac{\\partial d}{\\partial q} =
-        \\frac{1}{d}\\left[J_a^T (p_a - p_b) + J_b^T (p_b - p_a)\\right]^T
-        = \\hat n^T (J_a - J_b), \\qquad \\hat n = \\frac{p_a - p_b}{d},
-
-    eq 13 for a self-collision pair; with ``J_b=None`` (point b on the environment)
-    :math:`J_b = 0`, which is eq 14. :math:`\\hat n` is the unit normal from B to A.
-
-    Choice of :math:`\\hat n` (documented deviations, all equal to eq 13 for a
-    separated pair with :math:`d = |p_a - p_b|`):
-
-    * :math:`\\hat n = \\mathrm{sign}(d)(p_a - p_b)/|p_a - p_b|`: normalised by the
-      point separation rather than by d, so it is a unit vector even when ``distance``
-      comes from elsewhere; the sign keeps Drake's convention
-      :math:`p_a - p_b = d\\, \\hat n` for a penetrating pair (d < 0), where
-      :math:`(p_a - p_b)/|p_a - p_b|` would point the wrong way.
-    * When ``normal`` is given (Drake's ``nhat_BA_W``) it is used whenever d is
-      degenerate (:math:`|d| \\le 10^{-9}` m or coincident points) or the pair
-      penetrates (d < 0), where the witness points do not define the direction well.
-    * Degenerate without ``normal``: the direction is unknown and zeros are returned.
-
-    Args:
-        J_a: Translational Jacobian of the point of A at :math:`p_a`, shape (3, n) [m/rad].
-        p_a: Witness point on A, shape (3,) [m].
-        p_b: Witness point on B, shape (3,) [m].
-        J_b: Jacobian of the point of B at :math:`p_b`, shape (3, n), or None for an
-            environment body (eq 14).
-        normal: Unit normal from B to A, shape (3,), or None.
-        distance: Signed distance d [m]; None means :math:`|p_a - p_b|`.
-
-    Returns:
-        :math:`\\partial d/\\partial q`, shape (n,) [m/rad].
-
-    Raises:
-        ConfigError: On wrong shapes or a zero-length ``normal``.
-    """
-    J_a = np.asarray(J_a, dtype=float)
-    if J_a.ndim != 2 or J_a.shape[0] != 3:
-        raise ConfigError(f"expected J_a of shape (3, n), got {J_a.shape}")
-    J_rel = J_a if J_b is None else J_a - np.asarray(J_b, dtype=float)  # (3, n)
-    if J_rel.shape != J_a.shape:
-        raise ConfigError(f"expected J_b of shape {J_a.shape}, got {np.shape(J_b)}")
-    p_a = np.asarray(p_a, dtype=float)
-    p_b = np.asarray(p_b, dtype=float)
-    if p_a.shape != (3,) or p_b.shape != (3,):
-        raise ConfigError(f"expected p_a and p_b of shape (3,), got {p_a.shape}, {p_b.shape}")
-    diff = p_a - p_b  # (3,)
-    r = float(np.linalg.norm(diff))
-    d = r if distance is None else float(distance)
-    n_hat = None
-    if normal is not None:
-        normal = np.asarray(normal, dtype=float)
-        norm = float(np.linalg.norm(normal)) if normal.shape == (3,) else 0.0
-        if not norm > 0.0:
-            raise ConfigError(f"expected a non-zero normal of shape (3,), got {normal!r}")
-        if abs(d) <= _DEGENERATE_DISTANCE or r <= _DEGENERATE_DISTANCE or d < 0.0:
-            n_hat = normal / norm
-    if n_hat is None:
-        if abs(d) <= _DEGENERATE_DISTANCE or r <= _DEGENERATE_DISTANCE:
-            return np.zeros(J_a.shape[1])
-        n_hat = np.sign(d) * diff / r
-    return J_rel.T @ n_hat
-
-
 def collision_gradient(
     d: float,
     grad_d: ArrayLike,
@@ -223,8 +145,8 @@ def collision_gradient(
 
     Args:
         d: Distance of the pair [m].
-        grad_d: :math:`\\partial d/\\partial q` from :func:`distance_gradient`, shape (n,)
-            [m/rad].
+        grad_d: :math:`\\partial d/\\partial q` (eqs 13-14; computed by
+            ``cclik_drake.systems.robot_kinematics``), shape (n,) [m/rad].
         rho: Amplitude [-].
         alpha: Decay rate [1/m].
         beta: Exponent [-].

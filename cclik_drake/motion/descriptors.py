@@ -1,7 +1,7 @@
 """The eight task descriptors of the paper's retargeting, shared by the motion pipeline.
 
 Kept in this tiny, dependency-free module so that reading motions never imports the
-heavier pydrake model modules; ``cclik_drake.model.DESCRIPTOR_NAMES`` is this tuple.
+heavier pydrake model modules.
 """
 
 from __future__ import annotations

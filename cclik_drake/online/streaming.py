@@ -267,8 +267,7 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
     visualizer = None
     if meshcat is not None:
         if illustration is None:
-            illustration, to_pose = add_display_geometry(builder, model_path,
-                                                         scenario.obstacles)
+            illustration, to_pose = add_display_geometry(builder, model_path)
             builder.Connect(clik.get_commanded_position_output_port(), to_pose.get_input_port())
         period_vis = scenario.visualization.publish_period
         visualizer = MeshcatVisualizer.AddToBuilder(

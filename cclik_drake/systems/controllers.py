@@ -13,15 +13,12 @@ from cclik_drake.systems.constrained_clik import ConstrainedClik, ConstrainedCli
 from cclik_drake.systems.controller_base import JointPositionController
 from cclik_drake.systems.drake_diffik import DRAKE_DIFFIK, DrakeDiffIk
 
-__all__ = ["Controller", "make_controller"]
-
-Controller = JointPositionController
-"""Either controller (their common base): the same ports, accessors and discrete state 0 = q."""
+__all__ = ["make_controller"]
 
 
 def make_controller(*, config: ConstrainedClikConfig, model_path: str | Path | None = None,
                     obstacles: Sequence[Obstacle] = (),
-                    q_initial: np.ndarray | None = None) -> Controller:
+                    q_initial: np.ndarray | None = None) -> JointPositionController:
     """Build the controller of ``config.method.name`` with its own robot model.
 
     Args:

@@ -2,7 +2,7 @@
 
 This is the only place where ``MultibodyPlant`` Jacobians and ``SceneGraph`` signed-distance
 results are read; everything downstream (``cclik_drake.core``) sees arrays only
-(STYLE.md point 6).
+(``cclik_drake.core`` never imports pydrake).
 """
 
 from __future__ import annotations

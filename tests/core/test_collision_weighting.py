@@ -10,7 +10,6 @@ from cclik_drake.core.collision_weighting import (
     collision_potential_derivative,
     collision_weights,
     composite_weights,
-    distance_gradient,
 )
 from cclik_drake.exceptions import ConfigError
 
@@ -78,53 +77,6 @@ def test_potential_values_floor_and_validation():
             collision_potential(0.1, **bad)
 
 
-@pytest.mark.parametrize("environment", [False, True])
-@pytest.mark.parametrize("offset", [0.3, 0.0])  # separated, penetrating
-def test_distance_gradient_matches_finite_differences(environment, offset):
-    """Eq 13 (self pair) and eq 14 (environment, B fixed) vs central differences."""
-    rng = np.random.default_rng(7)
-    sa = Sphere(rng, 0.1, np.array([offset, 0.0, 0.0]))
-    sb = Sphere(rng, 0.1, np.zeros(3))
-    if environment:
-        sb.A[:] = 0.0
-        sb.B[:] = 0.0
-    for _ in range(5):
-        q = rng.normal(scale=0.3, size=N)
-        d, p_a, p_b, n_hat = _witness(sa, sb, q)
-        J_a = sa.jacobian(q)
-        J_b = None if environment else sb.jacobian(q)
-        fd = _fd(lambda x: _witness(sa, sb, x)[0], q)
-        grad_with_normal = distance_gradient(J_a, p_a, p_b, J_b, normal=n_hat, distance=d)
-        np.testing.assert_allclose(grad_with_normal, fd, rtol=1e-6, atol=1e-8)
-        grad_signed = distance_gradient(J_a, p_a, p_b, J_b, distance=d)
-        np.testing.assert_allclose(grad_signed, fd, rtol=1e-6, atol=1e-8)
-        if d > 0:
-            # Both forms (points only, as in the paper, and the normal) agree.
-            np.testing.assert_allclose(
-                distance_gradient(J_a, p_a, p_b, J_b), grad_with_normal, rtol=1e-12, atol=1e-14
-            )
-            # n^T (J_a - J_b) is eq 13's (1/d)[J_a^T (p_a - p_b) + J_b^T (p_b - p_a)].
-            J_b0 = np.zeros_like(J_a) if J_b is None else J_b
-            eq13 = (J_a.T @ (p_a - p_b) + J_b0.T @ (p_b - p_a)) / d
-            np.testing.assert_allclose(grad_with_normal, eq13, rtol=1e-9)
-
-
-def test_distance_gradient_degenerate_points():
-    rng = np.random.default_rng(8)
-    J_a = rng.normal(size=(3, N))
-    J_b = rng.normal(size=(3, N))
-    p = np.array([0.1, 0.2, 0.3])
-    n_hat = np.array([0.0, 0.0, 1.0])
-    np.testing.assert_allclose(
-        distance_gradient(J_a, p, p, J_b, normal=n_hat), (J_a - J_b).T @ n_hat
-    )
-    np.testing.assert_array_equal(distance_gradient(J_a, p, p, J_b), np.zeros(N))
-    with pytest.raises(ConfigError, match="normal"):
-        distance_gradient(J_a, p, p, J_b, normal=np.zeros(3))
-    with pytest.raises(ConfigError, match="J_a"):
-        distance_gradient(J_a.T, p, p, None)
-
-
 def test_collision_gradient_matches_finite_differences():
     """Eqs 12 and 20: dP/dq = dP/dd dd/dq vs differences of P(d(q))."""
     rng = np.random.default_rng(9)
@@ -134,7 +86,7 @@ def test_collision_gradient_matches_finite_differences():
         q = rng.normal(scale=0.1, size=N)
         d, p_a, p_b, _n = _witness(sa, sb, q)
         assert d > 0.01
-        grad_d = distance_gradient(sa.jacobian(q), p_a, p_b, sb.jacobian(q))
+        grad_d = (p_a - p_b) / d @ (sa.jacobian(q) - sb.jacobian(q))  # eq 13
         grad_P = collision_gradient(d, grad_d, 1.0, 50.0, 2.0)
         fd = _fd(lambda x: collision_potential(_witness(sa, sb, x)[0]), q)
         np.testing.assert_allclose(grad_P, fd, rtol=1e-5, atol=1e-6)

@@ -1,4 +1,4 @@
-"""Tests of cclik_drake.motion.cleanup: leading bind poses and mid-clip jumps (issue 13.6)."""
+"""Tests of cclik_drake.motion.cleanup: leading bind poses and mid-clip jumps."""
 
 from __future__ import annotations
 
@@ -222,7 +222,7 @@ def test_run_record_params_hold_the_cut():
 
 
 def test_shared_bind_pose_walk_tracks_its_waist(shared_motions, tmp_path, capsys):
-    """07_05: frame 0 a bind pose at the origin, frame 1 2.5 m away (issue 13.6)."""
+    """07_05: frame 0 a bind pose at the origin, frame 1 2.5 m away."""
     from cclik_drake.cli import main
     from cclik_drake.run_record import RunRecord
 

@@ -1,4 +1,4 @@
-"""Source allow-lists, shared keys and v2 HMAC envelopes (issue 13, part 5).
+"""Source allow-lists, shared keys and v2 HMAC envelopes.
 
 Everything runs on loopback: 127.0.0.0/8 gives distinct source addresses (a sender
 socket bound to 127.0.0.2 reaches a receiver on 127.0.0.1 with source 127.0.0.2).

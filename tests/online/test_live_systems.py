@@ -1,4 +1,4 @@
-"""LiveReferenceSource and CommandSender in Drake diagrams, fed in memory (issue 8)."""
+"""LiveReferenceSource and CommandSender in Drake diagrams, fed in memory."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Pose and command datagrams: round trips, conversions and strict rejection (issue 8)."""
+"""Pose and command datagrams: round trips, conversions and strict rejection."""
 
 from __future__ import annotations
 

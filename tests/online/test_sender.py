@@ -1,4 +1,4 @@
-"""Playing a clip as a pose stream, and the fault injection of the test sender (issue 8)."""
+"""Playing a clip as a pose stream, and the fault injection of the test sender."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``stream --allow / --key-file`` end to end over loopback (issue 13, part 5).
+"""``stream --allow / --key-file`` end to end over loopback.
 
 The streamer runs in a subprocess as deployed. Pose datagrams that must be dropped
 (from a source ``--allow`` does not name, sealed with a wrong key, replayed) are sent

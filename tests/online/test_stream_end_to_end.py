@@ -1,4 +1,4 @@
-"""``cclik-drake stream`` and ``send`` end to end over 127.0.0.1 (issue 8).
+"""``cclik-drake stream`` and ``send`` end to end over 127.0.0.1.
 
 The streamer runs in a subprocess (as deployed); a sender thread here plays the default
 clip into it with injected faults, and a collector thread receives its commands.

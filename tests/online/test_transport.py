@@ -1,4 +1,4 @@
-"""Datagram queue, endpoint parsing and the UDP receiver on loopback (issue 8)."""
+"""Datagram queue, endpoint parsing and the UDP receiver on loopback."""
 
 from __future__ import annotations
 

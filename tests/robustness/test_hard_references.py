@@ -1,4 +1,4 @@
-"""Hard references on the solver side, for every CLIK method (issue 7, part 3).
+"""Hard references on the solver side, for every CLIK method.
 
 Each case drives a ``ConstrainedClik`` in a ``Simulator`` with ``FixValue``'d reference
 ports changed every control period (or, for the full diagram, ``run_scenario`` with a

@@ -1,4 +1,4 @@
-"""Soak test: 10 minutes of simulated time at 200 Hz through the full diagram (issue 7).
+"""Soak test: 10 minutes of simulated time at 200 Hz through the full diagram.
 
 The reference is the embedded default motion concatenated with the shared mocap clips
 (when present), each retargeted on its own, joined by 1 s cubic-Hermite blends (C^1:
@@ -165,7 +165,7 @@ def run_soak(simulated_s: float = SOAK_SECONDS, *, shared: Path | None = None) -
     robot = handles.clik_robot
     n = robot.plant.num_positions()
     lower, upper, v_limit = robot.q_lower, robot.q_upper, robot.v_limit
-    period = handles.clik.period
+    period = handles.controller.period
 
     stats = {"d_cmd": np.inf, "d_meas": np.inf, "viol_cmd": 0.0, "viol_meas": 0.0,
              "speed": 0.0, "bad": 0, "steps": 0, "clamps": 0}
