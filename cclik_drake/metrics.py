@@ -1,4 +1,4 @@
-"""Evaluation metrics of one run: :func:`run_record.summarize` plus smoothness and pairs.
+"""Evaluation metrics of one run: :func:`run_summary.summarize` plus smoothness and pairs.
 
 Shared by ``cclik-drake report`` (one run) and ``cclik-drake bench`` (many runs), so both
 judge a run by the same numbers. Plain JSON-ready values; lengths in metres, angles in
@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from cclik_drake.run_record import RunRecord, summarize
+from cclik_drake.run_record import RunRecord
+from cclik_drake.run_summary import summarize
 
 __all__ = [
     "CHATTER_SPEED",
@@ -160,7 +161,7 @@ def run_metrics(record: RunRecord, v_limit: np.ndarray | None = None) -> dict[st
     """Every number the report and the benchmark show for one run (JSON-ready).
 
     Penetration, minimum distance, task deviation, joint limits, peak speed and step
-    times are those of :func:`cclik_drake.run_record.summarize`; added here are the
+    times are those of :func:`cclik_drake.run_summary.summarize`; added here are the
     largest deviation of any descriptor, the RMS joint acceleration (smoothness), and
     the velocity chatter (:func:`velocity_chatter`; ``velocity_flips`` of
     ``velocity_joint_steps``, and per 1,000 joint-steps), the joint speeds against

@@ -24,7 +24,8 @@ from matplotlib.figure import Figure
 
 from cclik_drake.atomic_io import atomic_output_path
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.run_record import RunRecord, summarize
+from cclik_drake.run_record import RunRecord
+from cclik_drake.run_summary import summarize
 
 __all__ = [
     "MIN_DISTANCE_OVERALL",

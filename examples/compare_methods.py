@@ -10,7 +10,7 @@ import argparse
 
 from cclik_drake.core.methods import METHOD_NAMES
 from cclik_drake.plots import write_run_plots
-from cclik_drake.run_record import summarize
+from cclik_drake.run_summary import summarize
 from cclik_drake.runner import run_scenario
 from cclik_drake.scenario import Scenario
 

@@ -11,7 +11,7 @@ import sys
 
 from cclik_drake.core.methods import DEFAULT_METHOD, METHOD_NAMES
 from cclik_drake.paths import motions_dir
-from cclik_drake.run_record import format_summary, summarize
+from cclik_drake.run_summary import format_summary, summarize
 from cclik_drake.runner import run_scenario
 from cclik_drake.scenario import Scenario
 

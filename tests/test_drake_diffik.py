@@ -219,7 +219,7 @@ def test_osqp_output_does_not_reach_stdout():
 
 
 def test_runs_a_slice_via_run_scenario():
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
     from cclik_drake.runner import run_scenario
 
     scenario = Scenario()
@@ -239,7 +239,7 @@ def test_runs_a_slice_via_run_scenario():
 
 
 def test_runs_a_real_clip_slice(shared_motions):
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
     from cclik_drake.runner import run_scenario
 
     scenario = Scenario()

@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 
 from cclik_drake.exceptions import InputFileError
-from cclik_drake.run_record import (
-    OPTIONAL_KEYS,
-    REQUIRED_KEYS,
-    RunRecord,
-    RunRecordError,
-    format_summary,
-    summarize,
-)
+from cclik_drake.run_record import OPTIONAL_KEYS, REQUIRED_KEYS, RunRecord, RunRecordError
+from cclik_drake.run_summary import format_summary, summarize
 
 
 def make_record(n: int = 50, *, optional: bool = True, seed: int = 0) -> RunRecord:

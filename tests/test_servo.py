@@ -14,7 +14,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from cclik_drake.model import load_robot_model
 from cclik_drake.motion.reference import ReferenceTrajectory
-from cclik_drake.run_record import summarize
+from cclik_drake.run_summary import summarize
 from cclik_drake.runner import run_scenario
 from cclik_drake.scenario import Scenario
 

@@ -91,7 +91,7 @@ def test_travelling_walk_tracks_the_waist_as_well_as_in_place(runs):
     assert np.all(np.isfinite(moving.q)) and np.all(np.isfinite(moving.w_diag))
     # No weight and no clamp on an unbounded joint; no limit violation anywhere.
     assert np.all(moving.w_diag[:, [jx, jy]] == 1.0)
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
 
     assert summarize(moving).joint_limit_violations == 0
 

@@ -54,7 +54,7 @@ def _finite(x: float) -> float | None:
 
 
 def _numbers(record) -> dict[str, Any]:
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
 
     s = summarize(record)
     return {"frames": int(s.frames), "duration_s": float(s.duration),

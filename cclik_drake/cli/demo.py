@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from cclik_drake.model import load_robot_model
     from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.plots import write_run_plots
-    from cclik_drake.run_record import format_summary, summarize
+    from cclik_drake.run_summary import format_summary, summarize
     from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
     from cclik_drake.scenario import resolve_robot_model
 

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``retarget``."""
     from cclik_drake.atomic_io import check_output_path
     from cclik_drake.motion.cleanup import cleanup_notices
-    from cclik_drake.run_record import format_summary, summarize
+    from cclik_drake.run_summary import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
     check_output_path(args.out)  # before the run, not after it

@@ -121,7 +121,7 @@ def _synopsis(scenario: Scenario) -> str:
 def _run(args: argparse.Namespace) -> int:
     from cclik_drake.atomic_io import check_output_path
     from cclik_drake.motion.cleanup import cleanup_notices
-    from cclik_drake.run_record import format_summary, summarize
+    from cclik_drake.run_summary import format_summary, summarize
     from cclik_drake.runner import run_scenario
 
     if args.out:
