@@ -19,11 +19,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from cclik_drake.atomic_io import atomic_output_path
 from cclik_drake.exceptions import ConfigError
+from cclik_drake.formatting import new_figure, save_png
 from cclik_drake.run_record import RunRecord
 from cclik_drake.run_summary import summarize
 
@@ -50,16 +49,12 @@ _CM = 100.0  # metres -> centimetres for axis labels
 
 
 def _new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+    return new_figure(width, height, _DPI)
 
 
 def _save(fig: Figure, out_png: str | os.PathLike[str]) -> Path:
     """Write ``fig`` to ``out_png`` atomically and return the path."""
-    target = Path(out_png)
-    with atomic_output_path(target, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=_DPI)
+    target = save_png(fig, out_png, _DPI)
     _log.info("wrote %s", target)
     return target
 

@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
+from cclik_drake.formatting import cm, ms
 from cclik_drake.metrics import pair_statistics, run_metrics
 from cclik_drake.motion.cleanup import cleanup_notices
 from cclik_drake.plots import (
@@ -110,11 +111,11 @@ def md_cell(text: str) -> str:
 
 
 def _cm(value: float | None, digits: int = 2) -> str:
-    return "n/a" if value is None else f"{100.0 * value:.{digits}f}"
+    return cm(value, digits, missing="n/a")
 
 
 def _ms(value: float | None) -> str:
-    return "n/a" if value is None else f"{1e3 * value:.3f}"
+    return ms(value, missing="n/a")
 
 
 def _markdown(record: RunRecord, source: str, metrics: dict[str, Any],

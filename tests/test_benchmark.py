@@ -8,6 +8,7 @@ import re
 import pytest
 
 from cclik_drake import benchmark
+from cclik_drake.bench import jobs
 from cclik_drake.benchmark import BenchOptions, discover_clips, run_benchmark, write_report
 from cclik_drake.cli import main
 from cclik_drake.exceptions import ConfigError
@@ -184,7 +185,7 @@ def test_report_cost_growth_section(tmp_path):
 def test_online_latency_is_included_in_the_report_when_present(tmp_path):
     import json as _json
 
-    from cclik_drake.benchmark import _online_section
+    from cclik_drake.bench.report import _online_section
 
     assert _online_section(tmp_path) == []
     (tmp_path / "online_latency.json").write_text(_json.dumps({
@@ -357,7 +358,7 @@ def test_retarget_study_times_in_process_and_shell(motions, tmp_path):
     job = {"kind": "retarget", "key": "retarget|clik", "clip": CLIP,
            "clip_path": str(motions / CLIP), "method": "clik", "tasks": 8, "duration": None,
            "duration_cap": None, "end": 0.2}
-    result = benchmark._run_job(job)
+    result = jobs._run_job(job)
     assert result["status"] == "ok", result
     assert result["simulated_s"] == pytest.approx(0.2, abs=0.01)
     assert result["in_process_s"] > 0 and len(result["shell_s"]) == 2
@@ -365,12 +366,12 @@ def test_retarget_study_times_in_process_and_shell(motions, tmp_path):
     assert result["in_process_rtf"] == pytest.approx(result["simulated_s"]
                                                      / result["in_process_s"])
     job.update(clip_path=str(motions / "missing.bvh"))
-    failed = benchmark._run_job(job)
+    failed = jobs._run_job(job)
     assert failed["status"] == "failed" and "missing.bvh" in failed["error"]
 
 
 def test_top_imports_sum_own_import_time_per_package():
-    ranked = benchmark._top_imports()
+    ranked = jobs._top_imports()
     names = [name for name, _ in ranked]
     assert "pydrake" in names and "cclik_drake" in names
     seconds = [s for _, s in ranked]
@@ -384,11 +385,11 @@ def test_startup_probe_times_each_command_three_times(monkeypatch):
         calls.append(tuple(argv))
         return {"pass": 0.02, "import cclik_drake.cli": 0.05}.get(argv[-1], 0.7)
 
-    monkeypatch.setattr(benchmark, "_wall", fake_wall)
-    monkeypatch.setattr(benchmark, "_top_imports", lambda: [["pydrake", 0.4]])
+    monkeypatch.setattr(jobs, "_wall", fake_wall)
+    monkeypatch.setattr(jobs, "_top_imports", lambda: [["pydrake", 0.4]])
     job = {"kind": "startup", "key": "startup", "clip": CLIP, "clip_path": CLIP,
            "method": "-", "tasks": 8, "duration": None, "duration_cap": None}
-    result = benchmark._run_job(job)
+    result = jobs._run_job(job)
     assert result["status"] == "ok", result
     assert result["startup"] == {"python_s": 0.02, "import_cli_s": 0.05,
                                  "import_retarget_s": 0.7, "help_s": 0.7}
