@@ -10,13 +10,14 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     MatrixGain,
@@ -28,6 +29,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from cclik_drake.controller_config import DRAKE_DIFFIK
 from cclik_drake.exceptions import ConfigError, ModelError
 from cclik_drake.model import (
+    Obstacle,
     RobotModel,
     add_robot_model,
     load_robot_model,
@@ -44,6 +46,10 @@ __all__ = [
     "ScenarioDiagram",
     "actuator_selector",
     "add_display_geometry",
+    "add_meshcat",
+    "add_monitor",
+    "add_overlay",
+    "add_servo",
     "build_scenario_diagram",
     "scale_controller_gains",
     "settle_initial_pose",
@@ -216,13 +222,9 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     builder.Connect(velocity_source.get_output_port(),
                     clik.get_reference_velocity_input_port())
 
-    monitor_diagram, monitor_robot = load_robot_model(model_path=model_path,
-                                                      obstacles=scenario.obstacles)
-    monitor = builder.AddSystem(KinematicsMonitor(robot_diagram=monitor_diagram,
-                                                  robot=monitor_robot,
-                                                  task_names=clik.task_names))
-    monitor.set_name("commanded_monitor")
-    builder.Connect(clik.get_commanded_position_output_port(), monitor.get_input_port())
+    monitor = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
+                          task_names=clik.task_names, name="commanded_monitor",
+                          input_port=clik.get_commanded_position_output_port())
 
     loggers: dict[str, VectorLogSink] = {}
 
@@ -242,35 +244,12 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     servo_robot = None
     illustration_scene_graph = None
     if scenario.servo.enabled:
-        servo_robot = add_robot_model(builder, model_path=model_path,
-                                      time_step=scenario.servo.time_step,
-                                      obstacles=scenario.obstacles, finalize=False)
+        servo_robot = add_servo(builder, scenario=scenario, model_path=model_path,
+                                controller=clik)
         plant = servo_robot.plant
-        scale_controller_gains(plant, scenario.servo.gain_scale)
-        plant.Finalize()
-        servo_robot.validate()
-        plant.set_name("servo_plant")
-        if servo_robot.joint_names != clik_robot.joint_names:
-            raise ModelError("servo plant joint order differs from the controller's")
-        selector = builder.AddSystem(MatrixGain(actuator_selector(plant)))
-        selector.set_name("desired_state_to_actuators")
-        builder.Connect(clik.get_desired_state_output_port(), selector.get_input_port())
-        builder.Connect(selector.get_output_port(),
-                        plant.get_desired_state_input_port(servo_robot.model_instance))
-        zero_feedforward = builder.AddSystem(ConstantVectorSource(
-            np.zeros(plant.num_actuated_dofs())))
-        zero_feedforward.set_name("zero_feedforward")
-        builder.Connect(zero_feedforward.get_output_port(), plant.get_actuation_input_port())
-        if scenario.clik.feedback_from_measured:
-            builder.Connect(plant.get_state_output_port(),
-                            clik.get_measured_state_input_port())
-        measured_diagram, measured_robot = load_robot_model(model_path=model_path,
-                                                            obstacles=scenario.obstacles)
-        measured = builder.AddSystem(KinematicsMonitor(
-            robot_diagram=measured_diagram, robot=measured_robot,
-            task_names=clik.task_names, input_size=2 * n))
-        measured.set_name("measured_monitor")
-        builder.Connect(plant.get_state_output_port(), measured.get_input_port())
+        measured = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
+                               task_names=clik.task_names, name="measured_monitor",
+                               input_port=plant.get_state_output_port(), input_size=2 * n)
         log("state_measured", plant.get_state_output_port())
         log("pair_distance_measured", measured.GetOutputPort("pair_distance"))
         log("x_measured", measured.GetOutputPort("task_position"))
@@ -280,21 +259,11 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
 
     visualizer = None
     if meshcat is not None and scenario.visualization.meshcat:
-        if illustration_scene_graph is None:
-            illustration_scene_graph, to_pose = add_display_geometry(builder, model_path)
-            builder.Connect(clik.get_commanded_position_output_port(),
-                            to_pose.get_input_port())
-        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="illustration",
-                                         publish_period=scenario.visualization.publish_period)
-        visualizer = MeshcatVisualizer.AddToBuilder(builder, illustration_scene_graph,
-                                                    meshcat, params)
-        if scenario.visualization.show_collision:
-            collision = MeshcatVisualizerParams(
-                role=Role.kProximity, prefix="collision", visible_by_default=False,
-                publish_period=scenario.visualization.publish_period)
-            MeshcatVisualizer.AddToBuilder(builder, illustration_scene_graph, meshcat,
-                                           collision)
-        _add_overlay(builder, scenario, clik, position_source, monitor, meshcat)
+        visualizer = add_meshcat(builder, scenario=scenario, meshcat=meshcat,
+                                 model_path=model_path, controller=clik,
+                                 scene_graph=illustration_scene_graph)
+        add_overlay(builder, scenario=scenario, meshcat=meshcat, task_names=clik.task_names,
+                    reference_position=position_source.get_output_port(), monitor=monitor)
 
     diagram = builder.Build()
     diagram.set_name("cclik_scenario")
@@ -303,18 +272,113 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
                            meshcat_visualizer=visualizer)
 
 
-def _add_overlay(builder, scenario, clik, position_source, monitor, meshcat) -> None:
-    """Reference/achieved descriptor spheres and the closest-pair line, if available."""
+def add_monitor(builder: DiagramBuilder, *, model_path, obstacles: Sequence[Obstacle],
+                task_names: Sequence[str], name: str, input_port: OutputPort,
+                input_size: int | None = None) -> KinematicsMonitor:
+    """Add a :class:`KinematicsMonitor` (its own robot model) fed by ``input_port``.
+
+    Args:
+        builder: Receives the monitor, named ``name``.
+        model_path: The robot (description or model file, see ``add_robot_model``).
+        obstacles: The scenario's obstacles.
+        task_names: Descriptors whose positions it outputs.
+        name: System name (``commanded_monitor``, ``measured_monitor``).
+        input_port: Joint positions (n) or, with ``input_size`` 2n, the state ``[q; v]``.
+        input_size: Size of its input; default the number of positions.
+    """
+    robot_diagram, robot = load_robot_model(model_path=model_path, obstacles=obstacles)
+    kwargs = {} if input_size is None else {"input_size": input_size}
+    monitor = builder.AddSystem(KinematicsMonitor(robot_diagram=robot_diagram, robot=robot,
+                                                  task_names=task_names, **kwargs))
+    monitor.set_name(name)
+    builder.Connect(input_port, monitor.get_input_port())
+    return monitor
+
+
+def add_servo(builder: DiagramBuilder, *, scenario: Scenario, model_path,
+              controller: JointPositionController) -> RobotModel:
+    """Add the simulated servo plant tracking the controller's ``desired_state``.
+
+    Its PD gains are scaled by ``scenario.servo.gain_scale``, its feed-forward torque is
+    zero, and with ``clik.feedback_from_measured`` its state closes the controller's loop.
+
+    Returns:
+        The servo plant's handles (plant named ``servo_plant``).
+
+    Raises:
+        ModelError: The servo plant's joint order differs from the controller's.
+    """
+    servo_robot = add_robot_model(builder, model_path=model_path,
+                                  time_step=scenario.servo.time_step,
+                                  obstacles=scenario.obstacles, finalize=False)
+    plant = servo_robot.plant
+    scale_controller_gains(plant, scenario.servo.gain_scale)
+    plant.Finalize()
+    servo_robot.validate()
+    plant.set_name("servo_plant")
+    if servo_robot.joint_names != controller.robot.joint_names:
+        raise ModelError("servo plant joint order differs from the controller's")
+    selector = builder.AddSystem(MatrixGain(actuator_selector(plant)))
+    selector.set_name("desired_state_to_actuators")
+    builder.Connect(controller.get_desired_state_output_port(), selector.get_input_port())
+    builder.Connect(selector.get_output_port(),
+                    plant.get_desired_state_input_port(servo_robot.model_instance))
+    zero_feedforward = builder.AddSystem(ConstantVectorSource(
+        np.zeros(plant.num_actuated_dofs())))
+    zero_feedforward.set_name("zero_feedforward")
+    builder.Connect(zero_feedforward.get_output_port(), plant.get_actuation_input_port())
+    if scenario.clik.feedback_from_measured:
+        builder.Connect(plant.get_state_output_port(),
+                        controller.get_measured_state_input_port())
+    return servo_robot
+
+
+def add_meshcat(builder: DiagramBuilder, *, scenario: Scenario, meshcat: Meshcat, model_path,
+                controller: JointPositionController,
+                scene_graph: SceneGraph | None) -> MeshcatVisualizer:
+    """Add the Meshcat visualisers: illustration and, with
+    ``visualization.show_collision``, the (hidden) proximity geometry.
+
+    Args:
+        scene_graph: The servo plant's scene graph, or None: the robot is then drawn
+            posed from the commanded positions (:func:`add_display_geometry`).
+
+    Returns:
+        The illustration visualiser.
+    """
+    if scene_graph is None:
+        scene_graph, to_pose = add_display_geometry(builder, model_path)
+        builder.Connect(controller.get_commanded_position_output_port(),
+                        to_pose.get_input_port())
+    params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="illustration",
+                                     publish_period=scenario.visualization.publish_period)
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    if scenario.visualization.show_collision:
+        collision = MeshcatVisualizerParams(
+            role=Role.kProximity, prefix="collision", visible_by_default=False,
+            publish_period=scenario.visualization.publish_period)
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, collision)
+    return visualizer
+
+
+def add_overlay(builder: DiagramBuilder, *, scenario: Scenario, meshcat: Meshcat,
+                task_names: Sequence[str], reference_position: OutputPort,
+                monitor: KinematicsMonitor) -> None:
+    """Reference/achieved descriptor spheres and the closest-pair line, if available.
+
+    Args:
+        reference_position: The stacked reference positions (3 nt).
+        monitor: The commanded-pose monitor (achieved positions, closest pair).
+    """
     try:
         from cclik_drake.systems.meshcat_overlay import MeshcatOverlay
     except ModuleNotFoundError:
         return
     overlay = builder.AddSystem(MeshcatOverlay(
-        meshcat=meshcat, task_names=clik.task_names,
+        meshcat=meshcat, task_names=task_names,
         publish_period=scenario.visualization.publish_period))
     overlay.set_name("meshcat_overlay")
-    builder.Connect(position_source.get_output_port(),
-                    overlay.GetInputPort("reference_position"))
+    builder.Connect(reference_position, overlay.GetInputPort("reference_position"))
     builder.Connect(monitor.GetOutputPort("task_position"),
                     overlay.GetInputPort("achieved_position"))
     builder.Connect(monitor.GetOutputPort("closest_pair"),

@@ -21,19 +21,14 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource, MatrixGain
 
-# The servo and display wiring of the offline diagram, reused as is.
-from cclik_drake.diagram_builder import (
-    actuator_selector,
-    add_display_geometry,
-    scale_controller_gains,
-)
+# The servo, monitor and Meshcat pieces of the offline diagram.
+from cclik_drake.diagram_builder import add_meshcat, add_monitor, add_overlay, add_servo
 from cclik_drake.exceptions import ConfigError, ModelError
-from cclik_drake.model import RobotModel, add_robot_model, load_robot_model
+from cclik_drake.model import RobotModel, load_robot_model
 from cclik_drake.online.authentication import (
     AllowList,
     ReceivePolicy,
@@ -60,7 +55,6 @@ from cclik_drake.online.transport import (
 from cclik_drake.runner import robot_dimensions
 from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.constrained_clik import ConstrainedClik
-from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
 
 __all__ = [
     "DEFAULT_LISTEN",
@@ -183,32 +177,6 @@ class StreamingDiagram(NamedTuple):
     meshcat_visualizer: MeshcatVisualizer | None
 
 
-def _add_servo(builder: DiagramBuilder, scenario: Scenario, model_path,
-               clik: ConstrainedClik, clik_robot: RobotModel) -> RobotModel:
-    """The servo plant tracking the CLIK's desired state (as in diagram_builder)."""
-    servo_robot = add_robot_model(builder, model_path=model_path,
-                                  time_step=scenario.servo.time_step,
-                                  obstacles=scenario.obstacles, finalize=False)
-    plant = servo_robot.plant
-    scale_controller_gains(plant, scenario.servo.gain_scale)
-    plant.Finalize()
-    servo_robot.validate()
-    plant.set_name("servo_plant")
-    if servo_robot.joint_names != clik_robot.joint_names:
-        raise ModelError("servo plant joint order differs from the controller's")
-    selector = builder.AddSystem(MatrixGain(actuator_selector(plant)))
-    selector.set_name("desired_state_to_actuators")
-    builder.Connect(clik.get_desired_state_output_port(), selector.get_input_port())
-    builder.Connect(selector.get_output_port(),
-                    plant.get_desired_state_input_port(servo_robot.model_instance))
-    zero = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_actuated_dofs())))
-    zero.set_name("zero_feedforward")
-    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
-    if scenario.clik.feedback_from_measured:
-        builder.Connect(plant.get_state_output_port(), clik.get_measured_state_input_port())
-    return servo_robot
-
-
 def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
                             sink: DatagramSink | None,
                             meshcat: Meshcat | None = None) -> StreamingDiagram:
@@ -259,55 +227,29 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
     servo_robot = None
     illustration = None
     if scenario.servo.enabled:
-        servo_robot = _add_servo(builder, scenario, model_path, clik, clik_robot)
+        servo_robot = add_servo(builder, scenario=scenario, model_path=model_path,
+                                controller=clik)
         illustration = servo_robot.scene_graph
     elif scenario.clik.feedback_from_measured:
         raise ModelError("clik.feedback_from_measured needs servo.enabled (a measured state)")
 
     visualizer = None
     if meshcat is not None:
-        if illustration is None:
-            illustration, to_pose = add_display_geometry(builder, model_path)
-            builder.Connect(clik.get_commanded_position_output_port(), to_pose.get_input_port())
-        period_vis = scenario.visualization.publish_period
-        visualizer = MeshcatVisualizer.AddToBuilder(
-            builder, illustration, meshcat,
-            MeshcatVisualizerParams(role=Role.kIllustration, prefix="illustration",
-                                    publish_period=period_vis))
-        if scenario.visualization.show_collision:
-            MeshcatVisualizer.AddToBuilder(
-                builder, illustration, meshcat,
-                MeshcatVisualizerParams(role=Role.kProximity, prefix="collision",
-                                        visible_by_default=False, publish_period=period_vis))
-        _add_overlay(builder, config, clik, source, model_path, meshcat)
+        visualizer = add_meshcat(builder, scenario=scenario, meshcat=meshcat,
+                                 model_path=model_path, controller=clik,
+                                 scene_graph=illustration)
+        monitor = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
+                              task_names=clik.task_names, name="commanded_monitor",
+                              input_port=clik.get_commanded_position_output_port())
+        add_overlay(builder, scenario=scenario, meshcat=meshcat, task_names=clik.task_names,
+                    reference_position=source.get_reference_position_output_port(),
+                    monitor=monitor)
 
     diagram = builder.Build()
     diagram.set_name("cclik_stream")
     return StreamingDiagram(diagram=diagram, source=source, clik=clik, sender=sender,
                             clik_robot=clik_robot, servo_robot=servo_robot,
                             meshcat_visualizer=visualizer)
-
-
-def _add_overlay(builder, config, clik, source, model_path, meshcat) -> None:
-    """Reference / achieved descriptor spheres and the closest-pair line."""
-    from cclik_drake.systems.meshcat_overlay import MeshcatOverlay
-
-    monitor_diagram, monitor_robot = load_robot_model(model_path=model_path,
-                                                      obstacles=config.scenario.obstacles)
-    monitor = builder.AddSystem(KinematicsMonitor(robot_diagram=monitor_diagram,
-                                                  robot=monitor_robot,
-                                                  task_names=clik.task_names))
-    monitor.set_name("commanded_monitor")
-    builder.Connect(clik.get_commanded_position_output_port(), monitor.get_input_port())
-    overlay = builder.AddSystem(MeshcatOverlay(
-        meshcat=meshcat, task_names=clik.task_names,
-        publish_period=config.scenario.visualization.publish_period))
-    overlay.set_name("meshcat_overlay")
-    builder.Connect(source.get_reference_position_output_port(),
-                    overlay.GetInputPort("reference_position"))
-    builder.Connect(monitor.GetOutputPort("task_position"),
-                    overlay.GetInputPort("achieved_position"))
-    builder.Connect(monitor.GetOutputPort("closest_pair"), overlay.GetInputPort("closest_pair"))
 
 
 @dataclass
