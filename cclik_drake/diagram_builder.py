@@ -222,9 +222,14 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     builder.Connect(velocity_source.get_output_port(),
                     clik.get_reference_velocity_input_port())
 
+    # The monitors share the controller's robot model (loaded once); DrakeDiffIk's is
+    # its collision checker's, so they load their own then.
+    shared_model = (None if scenario.clik.method.name == DRAKE_DIFFIK
+                    else (clik.kinematics.robot_diagram, clik_robot))
     monitor = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
                           task_names=clik.task_names, name="commanded_monitor",
-                          input_port=clik.get_commanded_position_output_port())
+                          input_port=clik.get_commanded_position_output_port(),
+                          robot_model=shared_model)
 
     loggers: dict[str, VectorLogSink] = {}
 
@@ -249,7 +254,8 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
         plant = servo_robot.plant
         measured = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
                                task_names=clik.task_names, name="measured_monitor",
-                               input_port=plant.get_state_output_port(), input_size=2 * n)
+                               input_port=plant.get_state_output_port(), input_size=2 * n,
+                               robot_model=shared_model)
         log("state_measured", plant.get_state_output_port())
         log("pair_distance_measured", measured.GetOutputPort("pair_distance"))
         log("x_measured", measured.GetOutputPort("task_position"))
@@ -274,8 +280,9 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
 
 def add_monitor(builder: DiagramBuilder, *, model_path, obstacles: Sequence[Obstacle],
                 task_names: Sequence[str], name: str, input_port: OutputPort,
-                input_size: int | None = None) -> KinematicsMonitor:
-    """Add a :class:`KinematicsMonitor` (its own robot model) fed by ``input_port``.
+                input_size: int | None = None,
+                robot_model: tuple[Diagram, RobotModel] | None = None) -> KinematicsMonitor:
+    """Add a :class:`KinematicsMonitor` fed by ``input_port``.
 
     Args:
         builder: Receives the monitor, named ``name``.
@@ -285,8 +292,11 @@ def add_monitor(builder: DiagramBuilder, *, model_path, obstacles: Sequence[Obst
         name: System name (``commanded_monitor``, ``measured_monitor``).
         input_port: Joint positions (n) or, with ``input_size`` 2n, the state ``[q; v]``.
         input_size: Size of its input; default the number of positions.
+        robot_model: An already loaded ``(robot diagram, robot)`` of the same model and
+            obstacles to share (each system keeps its own contexts); None loads one.
     """
-    robot_diagram, robot = load_robot_model(model_path=model_path, obstacles=obstacles)
+    robot_diagram, robot = robot_model or load_robot_model(model_path=model_path,
+                                                           obstacles=obstacles)
     kwargs = {} if input_size is None else {"input_size": input_size}
     monitor = builder.AddSystem(KinematicsMonitor(robot_diagram=robot_diagram, robot=robot,
                                                   task_names=task_names, **kwargs))

@@ -240,7 +240,8 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
                                  scene_graph=illustration)
         monitor = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
                               task_names=clik.task_names, name="commanded_monitor",
-                              input_port=clik.get_commanded_position_output_port())
+                              input_port=clik.get_commanded_position_output_port(),
+                              robot_model=(robot_diagram, clik_robot))
         add_overlay(builder, scenario=scenario, meshcat=meshcat, task_names=clik.task_names,
                     reference_position=source.get_reference_position_output_port(),
                     monitor=monitor)
