@@ -219,7 +219,7 @@ def test_osqp_output_does_not_reach_stdout():
 
 
 def test_runs_a_slice_via_run_scenario():
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
     from cclik_drake.runner import run_scenario
 
     scenario = Scenario()
@@ -235,11 +235,11 @@ def test_runs_a_slice_via_run_scenario():
     summary = summarize(record)
     assert summary.penetrating_frames == 0
     assert summary.step_time_median > 0
-    assert result.handles.clik.GetInputPort("reference_position").size() == 12
+    assert result.handles.controller.GetInputPort("reference_position").size() == 12
 
 
 def test_runs_a_real_clip_slice(shared_motions):
-    from cclik_drake.run_record import summarize
+    from cclik_drake.run_summary import summarize
     from cclik_drake.runner import run_scenario
 
     scenario = Scenario()

@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from cclik_drake.model import load_robot_model
     from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.plots import write_run_plots
-    from cclik_drake.run_record import format_summary, summarize
+    from cclik_drake.run_summary import format_summary, summarize
     from cclik_drake.runner import load_motion_clip, make_scenario_reference, run_scenario
     from cclik_drake.scenario import resolve_robot_model
 
@@ -131,8 +131,8 @@ def run(args: argparse.Namespace) -> int:
         def on_simulator(simulator, handles):
             # The live view opens on the robot in its initial pose (Meshcat's own
             # default is a distant side view).
-            clik_context = handles.clik.GetMyContextFromRoot(simulator.get_context())
-            q0 = handles.clik.get_commanded_position_output_port().Eval(clik_context)
+            clik_context = handles.controller.GetMyContextFromRoot(simulator.get_context())
+            q0 = handles.controller.get_commanded_position_output_port().Eval(clik_context)
             set_camera_view(meshcat, robot_camera_view(
                 q0, model_path=model_path, obstacles=scenario.obstacles))
             start_recording(handles, meshcat)
