@@ -367,7 +367,7 @@ def test_bench_references_and_bare_loop_use_the_scenario_robot(shared_motions):
     """A bench run with --robot scales the clip to that robot (not the bundled model),
     and Drake's bare loop steps that robot."""
     _shared_robot(H1)
-    from cclik_drake.benchmark import _reference, _scenario
+    from cclik_drake.bench.jobs import _reference, _scenario
     from cclik_drake.drake_bare_loop import run_bare_diffik_scenario
     from cclik_drake.runner import make_scenario_reference
 
