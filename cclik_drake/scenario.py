@@ -248,7 +248,8 @@ def apply_setting(scenario: Scenario, setting: str) -> None:
 
     The path names nested dataclass fields, e.g. ``clik.method.weighting.rho=0.01`` or
     ``clik.method.hybrid_critical_distance=0.015``; the value is parsed as YAML and must
-    match the field's type (an integer is accepted for a float field). Checked again by
+    match the field's type (an integer, or a number YAML reads as text such as ``1e-7``, is
+    accepted for a float field). Checked again by
     :meth:`Scenario.validate` when the scenario runs.
 
     Raises:
@@ -284,6 +285,12 @@ def apply_setting(scenario: Scenario, setting: str) -> None:
             raise ConfigError(f"--set {path}: is a group of settings; set one of its fields")
         if origin is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        elif origin is float and isinstance(value, str):
+            # YAML 1.1 reads "1e-7" (no decimal point) as a string; Python's float does not.
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(origin, type) and not isinstance(value, origin) or \
                 (origin is int and isinstance(value, bool)):
             raise ConfigError(f"--set {path}: expected {getattr(origin, '__name__', origin)}, "

@@ -380,6 +380,8 @@ def test_apply_setting_sets_typed_nested_fields_and_rejects_bad_ones():
     apply_setting(scenario, "clik.method.weighting.rho=1")  # an int for a float field
     assert scenario.clik.method.weighting.rho == 1.0
     assert isinstance(scenario.clik.method.weighting.rho, float)
+    apply_setting(scenario, "clik.method.weighting.rho=1e-3")  # YAML 1.1 reads it as text
+    assert scenario.clik.method.weighting.rho == 0.001
     apply_setting(scenario, "clik.method.weighting.use_joint_limits=false")
     assert scenario.clik.method.weighting.use_joint_limits is False
     apply_setting(scenario, "clik.task_names=[waist, neck]")
