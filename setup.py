@@ -1,4 +1,10 @@
-"""Build hook: ship the top-level data folders inside the package (all else is pyproject.toml).
+"""Build hooks: ship the top-level data folders inside the package, and compile the per-step
+kernels (all else is pyproject.toml).
+
+The C++ kernels (``cclik_drake/core/_kernels.cpp``, pybind11) make the controller step
+faster; the numpy code they mirror is the reference and the fallback. If they cannot be
+compiled (no C++ compiler), the install goes on without them and says so
+(``cclik_drake.core.kernels.available`` is then False).
 
 ``models/`` (every file under it) and ``diagrams/*.yaml`` stay the source; a wheel gets a
 copy as ``cclik_drake/_data/models/...`` and ``cclik_drake/_data/diagrams/...``, which
@@ -10,7 +16,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pybind11.setup_helpers import Pybind11Extension
 from setuptools import setup
+from setuptools.command.build_ext import build_ext
 from setuptools.command.build_py import build_py
 
 ROOT = Path(__file__).resolve().parent
@@ -51,4 +59,20 @@ class BuildPyWithData(build_py):
                           for rel in data_files()]
 
 
-setup(cmdclass={"build_py": BuildPyWithData})
+class OptionalBuildExt(build_ext):
+    """``build_ext`` that warns instead of failing when the kernels cannot be compiled."""
+
+    def build_extension(self, ext) -> None:
+        try:
+            super().build_extension(ext)
+        except Exception as error:  # no compiler, or it failed: the numpy path remains
+            self.warn(f"cclik_drake: could not compile {ext.name} ({error}); the controller "
+                      "step uses its numpy reference (slower, same results)")
+
+
+KERNELS = Pybind11Extension(
+    "cclik_drake.core._kernels", ["cclik_drake/core/_kernels.cpp"], cxx_std=17,
+    extra_compile_args=["-O2"])
+
+setup(cmdclass={"build_py": BuildPyWithData, "build_ext": OptionalBuildExt},
+      ext_modules=[KERNELS])

@@ -190,3 +190,34 @@ def test_unculled_query_order_is_fixed(kin):
         by_id = drake.pair_distances(context, jacobian_distance=-np.inf, max_distance=1e9)
         np.testing.assert_array_equal(kin.all_distances(context), by_id.distance)
         assert np.isfinite(by_id.distance).all()
+
+
+def test_compiled_kernels_equal_the_numpy_path(kin, monkeypatch):
+    """core.kernels' forward kinematics equals Drake's body poses, and evaluate() with the
+    kernels equals the numpy path (core.joint_axes), pairs, witness points and all."""
+    from cclik_drake.core import kernels
+
+    if not kernels.available:
+        pytest.skip("the compiled kernels are off (CCLIK_DRAKE_PURE_PYTHON) or missing")
+    assert kin._tree is not None
+    rng = np.random.default_rng(13)
+    context = kin.robot_diagram.CreateDefaultContext()
+    checked_pairs = 0
+    for _ in range(20):
+        q = _random_q(kin, rng)
+        kin.set_positions(context, q)
+        np.testing.assert_allclose(kernels.native.body_poses(q, *kin._tree),
+                                   kin.body_poses(kin.plant_context(context)), atol=1e-13)
+        native = kin.evaluate(context, jacobian_distance=0.3, max_distance=0.3)
+        monkeypatch.setattr(kernels, "native", None)
+        reference = kin.evaluate(context, jacobian_distance=0.3, max_distance=0.3)
+        monkeypatch.undo()
+        for a, b in zip(native[0], reference[0], strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-13)
+        np.testing.assert_array_equal(native[1].active, reference[1].active)
+        np.testing.assert_array_equal(native[1].distance, reference[1].distance)
+        for name in ("p_WCa", "p_WCb", "nhat_BA_W", "J_a", "J_b", "gradient"):
+            np.testing.assert_allclose(getattr(native[1], name), getattr(reference[1], name),
+                                       atol=1e-13, err_msg=name)
+        checked_pairs += native[1].active.size
+    assert checked_pairs > 20  # the poses do bring pairs within 0.3 m

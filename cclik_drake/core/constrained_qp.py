@@ -6,9 +6,11 @@ Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every devi
 .. math::
 
     \\min_{\\dot q}\\; \\tfrac12 \\lVert J \\dot q - v \\rVert^2
-      + \\tfrac12 \\lambda^2 \\lVert \\dot q - \\dot q_p \\rVert^2
-      + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2,
-    \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q)
+      + \\tfrac12 \\lambda^2 \\lVert \\dot q \\rVert^2
+      + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2
+      + \\tfrac12 \\beta \\lVert N (\\dot q - \\dot q_p) \\rVert^2,
+    \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q),
+    \\quad N = \\varepsilon (J^T J + \\varepsilon I)^{-1}
 
 subject to, for every joint ``i`` and every pair ``j`` closer than the influence
 distance ``d_i``,
@@ -45,6 +47,7 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotrs as _dpotrs
 
+from cclik_drake.core import kernels
 from cclik_drake.exceptions import ConfigError
 
 __all__ = [
@@ -52,6 +55,7 @@ __all__ = [
     "QpProblem",
     "QpStep",
     "build_qp",
+    "build_qp_reference",
     "joint_velocity_bounds",
     "solve_qp",
 ]
@@ -174,7 +178,35 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
              q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
              qdot_max: NDArray[np.float64] | None, pair_distance: NDArray[np.float64],
              pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
-    """The QP of the module docstring for one step.
+    """The QP of the module docstring for one step: :func:`build_qp_reference`, computed by
+    the compiled kernel when it is available (:mod:`cclik_drake.core.kernels`)."""
+    if kernels.native is None:
+        return build_qp_reference(
+            config, J=J, v=v, q=q, q_min=q_min, q_max=q_max, q_nominal=q_nominal,
+            qdot_prev=qdot_prev, qdot_max=qdot_max, pair_distance=pair_distance,
+            pair_gradient=pair_gradient, dt=dt)
+    ok, H, f, A, lower, upper = kernels.native.build_qp(
+        J, v, q, q_min, q_max, q_nominal, qdot_prev,
+        _NO_SPEED_LIMIT if qdot_max is None else qdot_max, pair_distance, pair_gradient,
+        config.damping, config.smoothing, config.posture_gain, config.posture_weight,
+        config.null_space_threshold, config.joint_limit_rate, config.safety_distance,
+        config.influence_distance, config.collision_rate, dt)
+    if not ok:  # JᵀJ + ε I is positive definite; this guards against NaN input
+        raise np.linalg.LinAlgError("JᵀJ + eps I not positive definite")
+    return QpProblem(H=H, f=f, A=A, lower=lower, upper=upper)
+
+
+_NO_SPEED_LIMIT = np.empty(0)
+
+
+def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
+                       v: NDArray[np.float64], q: NDArray[np.float64],
+                       q_min: NDArray[np.float64], q_max: NDArray[np.float64],
+                       q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
+                       qdot_max: NDArray[np.float64] | None,
+                       pair_distance: NDArray[np.float64],
+                       pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
+    """The QP of the module docstring for one step, in numpy (the reference).
 
     Args:
         config: Validated parameters.

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import TYPE_CHECKING
 
@@ -239,6 +240,8 @@ class JointPositionController(LeafSystem):
             ``None`` when every reference is finite, else per descriptor (nt,) whether
             its reference position is finite and whether position and velocity both are.
         """
+        if math.isfinite(x_ref.sum() + x_dot_ref.sum()):
+            return None  # every entry finite (an overflow to inf takes the full check)
         position_ok = np.isfinite(x_ref.reshape(-1, 3)).all(axis=1)
         velocity_ok = np.isfinite(x_dot_ref.reshape(-1, 3)).all(axis=1)
         if position_ok.all() and velocity_ok.all():
@@ -273,11 +276,14 @@ class JointPositionController(LeafSystem):
         limits up to a solver tolerance (a QP step): ``q̇`` is clipped to the speed limit
         instead of scaled, and ``q`` clamped (counted) as there."""
         discrete = context.get_discrete_state(self._counters_index).get_value()
+        # np.minimum/np.maximum: the same as np.clip, with less call overhead per step.
         if self._qdot_max is not None:
-            qdot = np.clip(qdot, -self._qdot_max, self._qdot_max)
+            qdot = np.minimum(np.maximum(qdot, -self._qdot_max), self._qdot_max)
         q_next = q + self._dt * qdot
-        q_clamped = np.clip(q_next, self._q_lower, self._q_upper)
-        clamped = bool((np.abs(q_clamped - q_next) > _CLAMP_COUNT_TOLERANCE).any())
+        q_clamped = np.minimum(np.maximum(q_next, self._q_lower), self._q_upper)
+        moved = q_clamped - q_next
+        clamped = bool(moved.max() > _CLAMP_COUNT_TOLERANCE
+                       or moved.min() < -_CLAMP_COUNT_TOLERANCE)
         if clamped:
             self._log.debug("joint clamp at t=%.4f", context.get_time())
         counters = (discrete[0] + 1.0, discrete[1] + clamped, discrete[2] + fallback,

@@ -11,9 +11,15 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from pydrake.multibody.tree import JacobianWrtVariable, PrismaticJoint, RevoluteJoint
+from pydrake.multibody.tree import (
+    JacobianWrtVariable,
+    PrismaticJoint,
+    RevoluteJoint,
+    WeldJoint,
+)
 from pydrake.systems.framework import Context, Diagram
 
+from cclik_drake.core import kernels
 from cclik_drake.core.joint_axes import (
     JointAxes,
     WorldAxes,
@@ -142,6 +148,15 @@ class RobotKinematics:
             self._local = np.concatenate([local, task_local])[:, :, None]
             self._local_body = np.concatenate([local_body, self._task_body])
             self._support3 = np.repeat(self._axes.support, 3, axis=1)
+            # The same tables for the compiled kernel (core.kernels).
+            self._local_2d = np.ascontiguousarray(self._local[:, :, 0])
+            self._local_body_i64 = self._local_body.astype(np.int64)
+            self._prismatic_i64 = self._axes.prismatic.astype(np.int64)
+            self._support = np.ascontiguousarray(self._axes.support)
+            self._task_body_i64 = self._task_body.astype(np.int64)
+            self._side_plant_body_i64 = self._side_plant_body.astype(np.int64)
+        # Forward kinematics tables of the kernel (None: Drake's body poses are read).
+        self._tree = _joint_tree(robot) if self._axes is not None else None
         # Drake sorts ComputeSignedDistancePairwiseClosestPoints results by (id_A, id_B),
         # so an unculled query lists the same pairs in the same order every time: the
         # result index -> pair map is read once (see _unculled_order).
@@ -214,9 +229,17 @@ class RobotKinematics:
             return (self.task_kinematics(root_context),
                     self.pair_distances(root_context, jacobian_distance=jacobian_distance,
                                         max_distance=max_distance))
-        X_WB = self.body_poses(self.plant_context(root_context))
-        world, p_task = self._world_points(X_WB)
+        plant_context = self.plant_context(root_context)
         distance, close = self._close_results(root_context, jacobian_distance, max_distance)
+        if kernels.native is not None:
+            if self._tree is not None:
+                X_WB = kernels.native.body_poses(self.robot.plant.GetPositions(plant_context),
+                                                 *self._tree)
+            else:
+                X_WB = self.body_poses(plant_context)
+            return self._evaluate_native(X_WB, distance, close)
+        X_WB = self.body_poses(plant_context)
+        world, p_task = self._world_points(X_WB)
         witness = self._witness_points(X_WB, distance, close)
         nt = len(self._task_frames)
         k = witness[0].shape[0]
@@ -224,6 +247,27 @@ class RobotKinematics:
                             np.concatenate([self._task_body, witness[2]]))
         tasks = TaskKinematics(p_W=p_task, J=J[:nt].reshape(-1, self.num_positions))
         return tasks, self._pair_result(distance, witness, J[nt:], k)
+
+    def _evaluate_native(self, X_WB: np.ndarray, distance: np.ndarray, close: list[tuple]
+                         ) -> tuple[TaskKinematics, PairDistances]:
+        """:meth:`evaluate`'s arithmetic by the compiled kernel (same results)."""
+        k = len(close)
+        active = np.fromiter((item[0] for item in close), dtype=np.int64, count=k)
+        swapped = np.fromiter((item[1] for item in close), dtype=np.int64, count=k)
+        if k:
+            p_ACa = np.array([item[2].p_ACa for item in close])
+            nhat = np.array([item[2].nhat_BA_W for item in close])
+        else:
+            p_ACa = nhat = np.empty((0, 3))
+        p_task, J, p_WCa, p_WCb, nhat_BA_W, J_a, J_b, gradient = \
+            kernels.native.world_kinematics(
+                X_WB, self._local_2d, self._local_body_i64, self._prismatic_i64,
+                self._support, self._task_body_i64, self._side_plant_body_i64,
+                self._side_X_BG, active, swapped, p_ACa, nhat, distance[active])
+        return (TaskKinematics(p_W=p_task, J=J),
+                PairDistances(distance=distance, active=active.astype(int), p_WCa=p_WCa,
+                              p_WCb=p_WCb, nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b,
+                              gradient=gradient))
 
     def all_distances(self, root_context: Context) -> np.ndarray:
         """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
@@ -404,6 +448,50 @@ def _point_jacobians(J_WB: np.ndarray, r: np.ndarray) -> np.ndarray:
     skew[:, 1, 0], skew[:, 1, 2] = r[:, 2], -r[:, 0]
     skew[:, 2, 0], skew[:, 2, 1] = -r[:, 1], r[:, 0]
     return J_WB[:, 3:] - skew @ J_WB[:, :3]
+
+
+def _joint_tree(robot: RobotModel) -> tuple[np.ndarray, ...] | None:
+    """The forward-kinematics tables of ``core.kernels`` ``body_poses`` (see
+    ``_kernels.cpp``), or None unless every body hangs from the world through welded,
+    revolute and prismatic joints."""
+    plant = robot.plant
+    nb = plant.num_bodies()
+    parent = np.zeros(nb, dtype=np.int64)
+    X_PF = np.tile(np.eye(4), (nb, 1, 1))
+    X_MC = np.tile(np.eye(4), (nb, 1, 1))
+    kind = np.zeros(nb, dtype=np.int64)
+    q_index = np.zeros(nb, dtype=np.int64)
+    axis = np.zeros((nb, 3))
+    has_joint = np.zeros(nb, dtype=bool)
+    world = int(plant.world_body().index())
+    for joint_index in plant.GetJointIndices():
+        joint = plant.get_joint(joint_index)
+        child = int(joint.child_body().index())
+        F = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+        M_inv = joint.frame_on_child().GetFixedPoseInBodyFrame().inverse()
+        if isinstance(joint, WeldJoint):
+            X_PF[child] = (F @ joint.X_FM() @ M_inv).GetAsMatrix4()
+        elif isinstance(joint, RevoluteJoint | PrismaticJoint):
+            X_PF[child], X_MC[child] = F.GetAsMatrix4(), M_inv.GetAsMatrix4()
+            revolute = isinstance(joint, RevoluteJoint)
+            kind[child] = 1 if revolute else 2
+            q_index[child] = joint.position_start()
+            axis[child] = joint.revolute_axis() if revolute else joint.translation_axis()
+        else:
+            return None
+        parent[child] = int(joint.parent_body().index())
+        has_joint[child] = True
+    order: list[int] = []
+    placed = {world}
+    pending = [b for b in range(nb) if b != world]
+    while pending:  # parents before children
+        ready = [b for b in pending if has_joint[b] and int(parent[b]) in placed]
+        if not ready:
+            return None  # a free body, or a loop
+        order += ready
+        placed.update(ready)
+        pending = [b for b in pending if b not in placed]
+    return (np.array(order, dtype=np.int64), parent, X_PF, X_MC, kind, q_index, axis)
 
 
 def _joint_axes(robot: RobotModel) -> JointAxes | None:
