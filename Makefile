@@ -27,7 +27,7 @@ $(STAMP): venv-mismatch
 endif
 venv-mismatch: ;
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py cclik_drake/core/_kernels.cpp
 	@test -n "$(PYVER)" || { echo "error: cannot run PYTHON=$(PYTHON)" >&2; exit 2; }
 	@if [ -e $(VENV) ] && [ "$(VENV_PYVER)" != "$(PYVER)" ]; then \
 	  test -f $(VENV)/pyvenv.cfg || { echo "error: $(VENV) is not a virtual environment" >&2; exit 2; }; \

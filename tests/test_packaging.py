@@ -116,3 +116,14 @@ def test_retarget_and_demo_run_from_an_empty_folder(installed, tmp_path):
     printed = _run([exe, "scenario", "list", "diagrams/default.yaml"], cwd=work, env=env)
     assert "DefaultMotion" in printed
     assert sorted(p.name for p in work.iterdir()) == ["X.npz", "demo_output"]
+
+
+def test_installed_wheel_has_the_compiled_kernels(installed):
+    """The wheel carries core/_kernels (compiled at build; the step's fast path)."""
+    wheel, bin_dir, env = installed
+    assert any(name.startswith("cclik_drake/core/_kernels") and name.endswith(".so")
+               for name in zipfile.ZipFile(wheel).namelist())
+    out = _run([str(bin_dir / "python"), "-c",
+                "from cclik_drake.core import kernels; print(kernels.available)"],
+               cwd=bin_dir, env=env)
+    assert out.strip().endswith("True")
