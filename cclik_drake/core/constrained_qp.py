@@ -90,8 +90,9 @@ class ConstrainedQpConfig:
     """Parameters of the ``constrained_qp`` step (see the module docstring)."""
 
     # Damping lambda of the joint velocity [m/rad]; like eq 8's damping it keeps the step
-    # bounded at singularities.
-    damping: float = 0.03
+    # bounded at singularities (the QP's speed bounds do too, so it can be small: it also
+    # pulls every direction towards zero velocity, i.e. lag).
+    damping: float = 0.01
     # Weight mu of the change of joint velocity from the previous step [m²/rad²]; it
     # smooths the output (joint acceleration) at a small cost in lag.
     smoothing: float = 0.002
@@ -100,8 +101,10 @@ class ConstrainedQpConfig:
     posture_gain: float = 3.0
     # Weight beta of the posture term, which acts only in the directions the tasks leave
     # (nearly) free: beta ||N (q̇ - k_p (q_nom - q))||² with the damped null-space
-    # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off.
-    posture_weight: float = 0.01
+    # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off. N is only nearly 0 in
+    # weakly constrained task directions (N = eps/(sigma² + eps)), so a large beta lets the
+    # posture compete with the tracking there (docs/constrained_qp.md).
+    posture_weight: float = 0.001
     # eps of N: directions of JᵀJ with eigenvalues well below it count as free [m²/rad²].
     null_space_threshold: float = 1e-5
     # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
