@@ -209,8 +209,10 @@ def test_compiled_kernels_equal_the_numpy_path(kin, monkeypatch):
         np.testing.assert_allclose(kernels.native.body_poses(q, *kin._tree),
                                    kin.body_poses(kin.plant_context(context)), atol=1e-13)
         native = kin.evaluate(context, jacobian_distance=0.3, max_distance=0.3)
+        native_tasks = kin.task_positions(context)
         monkeypatch.setattr(kernels, "native", None)
         reference = kin.evaluate(context, jacobian_distance=0.3, max_distance=0.3)
+        np.testing.assert_allclose(native_tasks, kin.task_positions(context), atol=1e-13)
         monkeypatch.undo()
         for a, b in zip(native[0], reference[0], strict=True):
             np.testing.assert_allclose(a, b, atol=1e-13)

@@ -137,6 +137,7 @@ class RobotKinematics:
                                    dtype=int)
         task_p_BF = np.array([frame.GetFixedPoseInBodyFrame().translation()
                               for frame in self._task_frames]).reshape(-1, 3)
+        self._task_p_BF = task_p_BF
         X_BG = np.zeros((len(ordered), 4, 4))
         X_BG[:, :3, :3], X_BG[:, :3, 3], X_BG[:, 3, 3] = self._side_R_BG, self._side_p_BG, 1.0
         self._side_X_BG = X_BG
@@ -189,6 +190,10 @@ class RobotKinematics:
     def task_positions(self, root_context: Context) -> np.ndarray:
         """(nt, 3) world positions of the task descriptors [m]."""
         plant_context = self.plant_context(root_context)
+        if kernels.native is not None and self._tree is not None:
+            X_WB = kernels.native.body_poses(self.robot.plant.GetPositions(plant_context),
+                                             *self._tree)[self._task_body]
+            return (X_WB[:, :3, :3] @ self._task_p_BF[:, :, None])[:, :, 0] + X_WB[:, :3, 3]
         return np.array([frame.CalcPoseInWorld(plant_context).translation()
                          for frame in self._task_frames]).reshape(-1, 3)
 
