@@ -273,7 +273,7 @@ py::tuple build_qp(const Array& J, const Array& v, const Array& q, const Array& 
                    const Array& pair_gradient, double damping, double smoothing,
                    double posture_gain, double posture_weight, double null_space_threshold,
                    double joint_limit_rate, double safety_distance, double influence_distance,
-                   double collision_rate, double dt) {
+                   double collision_rate, double collision_deceleration, double dt) {
   require(J.ndim() == 2, "J: (m, n)");
   const std::int64_t m = J.shape(0);
   const std::int64_t n = J.shape(1);
@@ -377,7 +377,12 @@ py::tuple build_qp(const Array& J, const Array& v, const Array& q, const Array& 
     const double d = pair_distance.data()[p];
     if (!(d < influence_distance)) continue;
     std::copy(G + n * p, G + n * (p + 1), A + n * row);
-    lower[n + row] = -rate_c * (d - safety_distance);
+    const double gap = d - safety_distance;
+    double bound = -rate_c * gap;
+    if (gap > 0 && std::isfinite(collision_deceleration)) {
+      bound = std::max(bound, -std::sqrt(2.0 * collision_deceleration * gap));
+    }
+    lower[n + row] = bound;
     upper[n + row] = std::numeric_limits<double>::infinity();
     ++row;
   }

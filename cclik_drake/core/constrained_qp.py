@@ -117,6 +117,11 @@ class ConstrainedQpConfig:
     influence_distance: float = 0.06
     # Rate xi_C of the collision velocity damper [1/s] (capped at 1/dt).
     collision_rate: float = 100.0
+    # Largest deceleration a_C of a pair's approach the damper asks for [m/s²]: beyond
+    # d_s the approach speed is also at most sqrt(2 a_C (d - d_s)), the speed from which
+    # the pair can stop at d_s decelerating at a_C (a braking curve: a fast approach is
+    # slowed early enough for servos to follow); inf turns it off.
+    collision_deceleration: float = math.inf
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""
@@ -126,6 +131,9 @@ class ConstrainedQpConfig:
         for name in ("joint_limit_rate", "collision_rate"):
             value = getattr(self, name)
             _require(_finite(value) and value > 0, f"{name} > 0 [1/s]", value)
+        _require(not math.isnan(self.collision_deceleration)
+                 and self.collision_deceleration > 0,
+                 "collision_deceleration > 0 [m/s²] (inf: off)", self.collision_deceleration)
         _require(_finite(self.null_space_threshold) and self.null_space_threshold > 0,
                  "null_space_threshold > 0", self.null_space_threshold)
         _require(_finite(self.safety_distance) and self.safety_distance >= 0,
@@ -193,7 +201,7 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
         _NO_SPEED_LIMIT if qdot_max is None else qdot_max, pair_distance, pair_gradient,
         config.damping, config.smoothing, config.posture_gain, config.posture_weight,
         config.null_space_threshold, config.joint_limit_rate, config.safety_distance,
-        config.influence_distance, config.collision_rate, dt)
+        config.influence_distance, config.collision_rate, config.collision_deceleration, dt)
     if not ok:  # JᵀJ + ε I is positive definite; this guards against NaN input
         raise np.linalg.LinAlgError("JᵀJ + eps I not positive definite")
     return QpProblem(H=H, f=f, A=A, lower=lower, upper=upper)
@@ -254,7 +262,11 @@ def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
         A, d = pair_gradient[near], pair_distance[near]
     k = d.shape[0]
     if k:
-        b = (-min(config.collision_rate, cap)) * (d - config.safety_distance)
+        gap = d - config.safety_distance
+        b = (-min(config.collision_rate, cap)) * gap
+        if math.isfinite(config.collision_deceleration):
+            braking = -np.sqrt(2.0 * config.collision_deceleration * np.maximum(gap, 0.0))
+            b = np.where(gap > 0, np.maximum(b, braking), b)
         lower = np.concatenate([lower, b])
         upper = np.concatenate([upper, np.full(k, math.inf)])
     return QpProblem(H=H, f=f, A=A.reshape(k, n), lower=lower, upper=upper)

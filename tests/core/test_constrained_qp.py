@@ -135,6 +135,28 @@ def test_pair_inside_the_safety_distance_is_pushed_out():
     assert d_dot == pytest.approx(cfg.collision_rate * (cfg.safety_distance - 0.002), rel=1e-5)
 
 
+def test_braking_curve_bounds_the_approach_speed_far_out_and_the_damper_near():
+    """With a deceleration a_C, a pair's approach speed is at most
+    min(ξ_C (d − d_s), sqrt(2 a_C (d − d_s))) beyond d_s; inside d_s it is pushed out as
+    without it (the damper's rate)."""
+    cfg = ConstrainedQpConfig(collision_deceleration=20.0)
+    rng = np.random.default_rng(8)
+    d = np.array([0.0, cfg.safety_distance + 0.002, cfg.safety_distance + 0.03, 0.05])
+    x = _problem(rng, k=4, pair_distance=d)
+    p = build_qp(cfg, **x)
+    gap = d - cfg.safety_distance
+    speed = np.where(gap > 0, np.minimum(cfg.collision_rate * gap,
+                                         np.sqrt(2 * 20.0 * np.maximum(gap, 0))),
+                     cfg.collision_rate * gap)
+    np.testing.assert_allclose(p.lower[7:], -speed, rtol=1e-12)
+    # Far out the braking curve binds (sqrt(2 a gap) < ξ gap), near d_s the damper does.
+    assert np.sqrt(2 * 20.0 * gap[2]) < cfg.collision_rate * gap[2]
+    assert np.sqrt(2 * 20.0 * gap[1]) > cfg.collision_rate * gap[1]
+    # And a pair approaching at the allowed speed from gap g stops at d_s: v² = 2 a g.
+    off = build_qp(ConstrainedQpConfig(collision_deceleration=np.inf), **x)
+    np.testing.assert_allclose(off.lower[7:], -cfg.collision_rate * gap, rtol=1e-12)
+
+
 def test_infeasible_collision_rows_are_softened_not_failed():
     rng = np.random.default_rng(4)
     cfg = ConstrainedQpConfig()
@@ -164,7 +186,9 @@ def test_clik_step_runs_the_qp_and_keeps_speeds_within_limits():
 
 def test_config_errors_name_the_field():
     for field, value in (("damping", -1.0), ("collision_rate", 0.0),
-                         ("influence_distance", 0.005), ("smoothing", float("nan"))):
+                         ("influence_distance", 0.005), ("smoothing", float("nan")),
+                         ("collision_deceleration", 0.0),
+                         ("collision_deceleration", float("nan"))):
         cfg = ConstrainedQpConfig(**{field: value})
         with pytest.raises(ConfigError, match=f"constrained_qp.{field}"):
             cfg.validate()

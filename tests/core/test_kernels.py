@@ -37,11 +37,13 @@ def _problem(rng, n, m, k, **overrides):
     dict(n=14, m=24, k=5), dict(n=14, m=12, k=0), dict(n=7, m=3, k=9),
     dict(n=14, m=24, k=3, qdot_max=None), dict(n=5, m=6, k=2, dt=0.0),
     dict(n=14, m=12, k=4, posture_weight=0.0), dict(n=14, m=12, k=4, damping=0.0),
+    dict(n=14, m=24, k=6, collision_deceleration=20.0),
+    dict(n=14, m=24, k=6, collision_deceleration=np.inf),
 ])
 def test_build_qp_kernel_equals_the_numpy_reference(case):
     rng = np.random.default_rng(len(str(case)))
     config = ConstrainedQpConfig()
-    for name in ("posture_weight", "damping"):
+    for name in ("posture_weight", "damping", "collision_deceleration"):
         if name in case:
             setattr(config, name, case.pop(name))
     for _ in range(5):
