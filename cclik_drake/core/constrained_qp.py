@@ -6,9 +6,11 @@ Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every devi
 .. math::
 
     \\min_{\\dot q}\\; \\tfrac12 \\lVert J \\dot q - v \\rVert^2
-      + \\tfrac12 \\lambda^2 \\lVert \\dot q - \\dot q_p \\rVert^2
-      + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2,
-    \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q)
+      + \\tfrac12 \\lambda^2 \\lVert \\dot q \\rVert^2
+      + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2
+      + \\tfrac12 \\beta \\lVert N (\\dot q - \\dot q_p) \\rVert^2,
+    \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q),
+    \\quad N = \\varepsilon (J^T J + \\varepsilon I)^{-1}
 
 subject to, for every joint ``i`` and every pair ``j`` closer than the influence
 distance ``d_i``,
@@ -45,6 +47,7 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotrs as _dpotrs
 
+from cclik_drake.core import kernels
 from cclik_drake.exceptions import ConfigError
 
 __all__ = [
@@ -52,6 +55,7 @@ __all__ = [
     "QpProblem",
     "QpStep",
     "build_qp",
+    "build_qp_reference",
     "joint_velocity_bounds",
     "solve_qp",
 ]
@@ -86,8 +90,9 @@ class ConstrainedQpConfig:
     """Parameters of the ``constrained_qp`` step (see the module docstring)."""
 
     # Damping lambda of the joint velocity [m/rad]; like eq 8's damping it keeps the step
-    # bounded at singularities.
-    damping: float = 0.03
+    # bounded at singularities (the QP's speed bounds do too, so it can be small: it also
+    # pulls every direction towards zero velocity, i.e. lag).
+    damping: float = 0.01
     # Weight mu of the change of joint velocity from the previous step [m²/rad²]; it
     # smooths the output (joint acceleration) at a small cost in lag.
     smoothing: float = 0.002
@@ -96,8 +101,10 @@ class ConstrainedQpConfig:
     posture_gain: float = 3.0
     # Weight beta of the posture term, which acts only in the directions the tasks leave
     # (nearly) free: beta ||N (q̇ - k_p (q_nom - q))||² with the damped null-space
-    # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off.
-    posture_weight: float = 0.01
+    # projector N = eps (JᵀJ + eps I)^-1 [m²/rad²]; 0 turns it off. N is only nearly 0 in
+    # weakly constrained task directions (N = eps/(sigma² + eps)), so a large beta lets the
+    # posture compete with the tracking there (docs/constrained_qp.md).
+    posture_weight: float = 0.001
     # eps of N: directions of JᵀJ with eigenvalues well below it count as free [m²/rad²].
     null_space_threshold: float = 1e-5
     # Rate xi_J of the joint-limit velocity damper [1/s] (capped at 1/dt).
@@ -110,6 +117,11 @@ class ConstrainedQpConfig:
     influence_distance: float = 0.06
     # Rate xi_C of the collision velocity damper [1/s] (capped at 1/dt).
     collision_rate: float = 100.0
+    # Largest deceleration a_C of a pair's approach the damper asks for [m/s²]: beyond
+    # d_s the approach speed is also at most sqrt(2 a_C (d - d_s)), the speed from which
+    # the pair can stop at d_s decelerating at a_C (a braking curve: a fast approach is
+    # slowed early enough for servos to follow); inf turns it off.
+    collision_deceleration: float = math.inf
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""
@@ -119,6 +131,9 @@ class ConstrainedQpConfig:
         for name in ("joint_limit_rate", "collision_rate"):
             value = getattr(self, name)
             _require(_finite(value) and value > 0, f"{name} > 0 [1/s]", value)
+        _require(not math.isnan(self.collision_deceleration)
+                 and self.collision_deceleration > 0,
+                 "collision_deceleration > 0 [m/s²] (inf: off)", self.collision_deceleration)
         _require(_finite(self.null_space_threshold) and self.null_space_threshold > 0,
                  "null_space_threshold > 0", self.null_space_threshold)
         _require(_finite(self.safety_distance) and self.safety_distance >= 0,
@@ -174,7 +189,35 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
              q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
              qdot_max: NDArray[np.float64] | None, pair_distance: NDArray[np.float64],
              pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
-    """The QP of the module docstring for one step.
+    """The QP of the module docstring for one step: :func:`build_qp_reference`, computed by
+    the compiled kernel when it is available (:mod:`cclik_drake.core.kernels`)."""
+    if kernels.native is None:
+        return build_qp_reference(
+            config, J=J, v=v, q=q, q_min=q_min, q_max=q_max, q_nominal=q_nominal,
+            qdot_prev=qdot_prev, qdot_max=qdot_max, pair_distance=pair_distance,
+            pair_gradient=pair_gradient, dt=dt)
+    ok, H, f, A, lower, upper = kernels.native.build_qp(
+        J, v, q, q_min, q_max, q_nominal, qdot_prev,
+        _NO_SPEED_LIMIT if qdot_max is None else qdot_max, pair_distance, pair_gradient,
+        config.damping, config.smoothing, config.posture_gain, config.posture_weight,
+        config.null_space_threshold, config.joint_limit_rate, config.safety_distance,
+        config.influence_distance, config.collision_rate, config.collision_deceleration, dt)
+    if not ok:  # JᵀJ + ε I is positive definite; this guards against NaN input
+        raise np.linalg.LinAlgError("JᵀJ + eps I not positive definite")
+    return QpProblem(H=H, f=f, A=A, lower=lower, upper=upper)
+
+
+_NO_SPEED_LIMIT = np.empty(0)
+
+
+def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
+                       v: NDArray[np.float64], q: NDArray[np.float64],
+                       q_min: NDArray[np.float64], q_max: NDArray[np.float64],
+                       q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
+                       qdot_max: NDArray[np.float64] | None,
+                       pair_distance: NDArray[np.float64],
+                       pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
+    """The QP of the module docstring for one step, in numpy (the reference).
 
     Args:
         config: Validated parameters.
@@ -219,7 +262,11 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
         A, d = pair_gradient[near], pair_distance[near]
     k = d.shape[0]
     if k:
-        b = (-min(config.collision_rate, cap)) * (d - config.safety_distance)
+        gap = d - config.safety_distance
+        b = (-min(config.collision_rate, cap)) * gap
+        if math.isfinite(config.collision_deceleration):
+            braking = -np.sqrt(2.0 * config.collision_deceleration * np.maximum(gap, 0.0))
+            b = np.where(gap > 0, np.maximum(b, braking), b)
         lower = np.concatenate([lower, b])
         upper = np.concatenate([upper, np.full(k, math.inf)])
     return QpProblem(H=H, f=f, A=A.reshape(k, n), lower=lower, upper=upper)
