@@ -121,7 +121,7 @@ class ConstrainedQpConfig:
     # d_s the approach speed is also at most sqrt(2 a_C (d - d_s)), the speed from which
     # the pair can stop at d_s decelerating at a_C (a braking curve: a fast approach is
     # slowed early enough for servos to follow); inf turns it off.
-    collision_deceleration: float = math.inf
+    collision_deceleration: float = 20.0
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""
