@@ -3,6 +3,8 @@
 Implements the constrained CLIK of ``constrained_clik_paper.md``: the weighted, damped
 pseudo-inverse CLIK (eqs 1-8), joint-limit and collision weighting (eqs 9-23), the
 virtual-surface redirection and the hybrid of both (section V, eq 24), and the baselines.
+``docs/method.md`` numbers the equations as implemented, (M1)-(M36), with the paper's
+numbers and every deviation; docstrings cite it as ``docs/method.md`` (Mn).
 
 Layers (arrows point down only):
     ``cli`` -> ``scenarios`` / diagram builders -> ``systems`` (Drake glue)

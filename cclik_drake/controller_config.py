@@ -126,9 +126,9 @@ class ConstrainedClikConfig:
     num_tasks: int = 8
     # Explicit descriptor names; overrides num_tasks when non-empty.
     task_names: list[str] = field(default_factory=list)
-    # The method and its parameters (clik, weighting, gradient_projection,
-    # virtual_surface, hybrid, or drake_diffik: Drake's differential IK, which uses
-    # method.clik.gains and the drake_diffik recipe below).
+    # The method and its parameters (constrained_qp, the default; clik, weighting,
+    # gradient_projection, virtual_surface, hybrid; or drake_diffik: Drake's differential
+    # IK, which uses method.clik.gains and the drake_diffik recipe below).
     method: MethodConfig = field(default_factory=MethodConfig)
     # Recipe of Drake's DifferentialInverseKinematicsSystem (method "drake_diffik" only).
     drake_diffik: DrakeDiffIkConfig = field(default_factory=DrakeDiffIkConfig)
@@ -143,6 +143,7 @@ class ConstrainedClikConfig:
     # surface's critical distance approach faster, and for gradient projection, the
     # velocity is instead scaled down uniformly (direction kept), which preserves the
     # collision guarantees. A final uniform scaling enforces the limit in every case.
+    # constrained_qp bounds q̇ in its QP instead (docs/method.md (M31)-(M33)).
     joint_velocity_limit_scale: float = 1.0
     # Close the loop on the measured joint state (input port measured_state) instead of
     # the internal integrated state.

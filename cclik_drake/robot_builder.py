@@ -123,6 +123,8 @@ def _root_bodies(plant: MultibodyPlant, instance: ModelInstanceIndex) -> list:
 
 def _add_base_chain(plant: MultibodyPlant, description: RobotDescription,
                     instance: ModelInstanceIndex) -> None:
+    """Replaces the free base by the 6-DOF chain, when enabled (section IV;
+    ``docs/method.md`` (M4))."""
     config = description.floating_base
     roots = _root_bodies(plant, instance)
     if not config.enabled or not roots:

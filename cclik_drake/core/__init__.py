@@ -2,8 +2,10 @@
 
 Modules: ``pseudo_inverse`` (eq 8), ``clik`` (eqs 1-7), ``joint_limit_weighting``
 (eqs 9-10), ``collision_weighting`` (eqs 11-23), ``gradient_projection`` (section III
-baseline), ``virtual_surface`` (section V, eq 24) and ``methods`` (configs and the
-per-step solve of every method).
+baseline), ``virtual_surface`` (section V, eq 24), ``constrained_qp`` (the default method)
+and ``methods`` (configs and the per-step solve of every method); ``kernels`` loads the
+compiled arithmetic, with the numpy functions as reference. The equations as implemented,
+with the paper's numbers: ``docs/method.md`` (M1)-(M36).
 """
 
 from cclik_drake.core.clik import (

@@ -1,4 +1,7 @@
-"""Closed-loop inverse kinematics: task errors, the task command and eq 7's joint velocity."""
+"""Closed-loop inverse kinematics: task errors, the task command and eq 7's joint velocity.
+
+As implemented, with the joint speed limits: ``docs/method.md`` (M5)-(M7), (M31)-(M32).
+"""
 
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ __all__ = [
 
 
 def position_error(p_ref: ArrayLike, p: ArrayLike) -> NDArray[np.float64]:
-    """Stacked position errors :math:`e_{p_k} = p_{r_k} - p_k` of eq 7.
+    """Stacked position errors :math:`e_{p_k} = p_{r_k} - p_k` of eq 7 (``docs/method.md`` (M5)).
 
     .. math::
 
@@ -71,7 +74,8 @@ def _rotation_to_quaternion(R: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def orientation_error(R_ref: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:
-    """Orientation error vector :math:`e_o` of eq 7 (the rotation vector, after [11]).
+    """Orientation error vector :math:`e_o` of eq 7 (the rotation vector, after [11];
+    ``docs/method.md`` (M5)).
 
     With :math:`R_e = R_r R^T` (rotation from the current to the reference frame,
     expressed in the base frame) and its unit quaternion
@@ -115,7 +119,7 @@ def orientation_error(R_ref: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:
 def expand_gains(
     per_descriptor: ArrayLike, rows_per_descriptor: int | Sequence[int] = 3
 ) -> NDArray[np.float64]:
-    """Diagonal of the task gain K of eq 7, one value per task row.
+    """Diagonal of the task gain K of eq 7, one value per task row (``docs/method.md`` (M6)).
 
     .. math::
 
@@ -146,7 +150,8 @@ def expand_gains(
 def stack_task_command(
     x_dot_ref: ArrayLike, error: ArrayLike, gains: ArrayLike
 ) -> NDArray[np.float64]:
-    """Task-space command of eq 7: :math:`v = \\dot x_r + K e` with diagonal K.
+    """Task-space command of eq 7: :math:`v = \\dot x_r + K e` with diagonal K
+    (``docs/method.md`` (M7)).
 
     Args:
         x_dot_ref: Reference task velocity :math:`\\dot x_r`, shape (m,) [m/s, rad/s].
@@ -178,7 +183,7 @@ def clik_joint_velocity(
     w: ArrayLike | None,
     damping: float,
 ) -> NDArray[np.float64]:
-    """Joint velocity of the closed-loop inverse kinematics, eq 7.
+    """Joint velocity of the closed-loop inverse kinematics, eq 7 (``docs/method.md`` (M7)).
 
     .. math::
 
@@ -201,7 +206,8 @@ def clik_joint_velocity(
 
 
 def limit_joint_velocity(qdot: ArrayLike, qdot_max: ArrayLike) -> tuple[NDArray[np.float64], float]:
-    """Uniformly scales a joint velocity so that :math:`|\\dot q_i| \\le \\dot q_{max,i}`.
+    """Uniformly scales a joint velocity so that :math:`|\\dot q_i| \\le \\dot q_{max,i}`
+    (``docs/method.md`` (M31)).
 
     .. math::
 
@@ -270,12 +276,12 @@ def saturate_joint_velocity(
     scaling guarantees the limits if the rounds run out, and the uniformly scaled
     velocity is returned instead when it has the smaller task residual
     :math:`\|J \dot q - v\|` (greedy saturation is not optimal). Not in the paper (which
-    has no velocity limits).
+    has no velocity limits); ``docs/method.md`` (M32).
 
     Args:
         J: Task Jacobian, shape (m, n).
         w: Diagonal of W, shape (n,) (None: identity).
-        damping: Damping λ of eq 8 [-].
+        damping: Damping λ of eq 8 [m/rad].
         v: Task command ``ẋ_r + K e``, shape (m,).
         qdot: The unconstrained solution ``J* v``, shape (n,) [rad/s].
         qdot_max: Speed limits, shape (n,), each > 0 (inf = unlimited) [rad/s].

@@ -1,5 +1,6 @@
-"""Collision potential and the collision weighting matrix (eqs 11-12, 15-23); the distance
-gradients of eqs 13-14 come from ``cclik_drake.systems.robot_kinematics``."""
+"""Collision potential and the collision weighting matrix (eqs 11-12, 15-23;
+``docs/method.md`` (M15)-(M20)); the distance gradients of eqs 13-14 (M14) come from
+``cclik_drake.systems.robot_kinematics``."""
 
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ def collision_potential(
     beta: float = 2.0,
     d_floor: float = DEFAULT_DISTANCE_FLOOR,
 ) -> NDArray[np.float64] | float:
-    """Collision potential :math:`P` of eq 17 (eq 19 per pair), vectorised over d.
+    """Collision potential :math:`P` of eq 17 (eq 19 per pair), vectorised over d
+    (``docs/method.md`` (M15)).
 
     .. math::
 
@@ -80,7 +82,8 @@ def collision_potential_derivative(
     beta: float = 2.0,
     d_floor: float = DEFAULT_DISTANCE_FLOOR,
 ) -> NDArray[np.float64] | float:
-    """Derivative :math:`\\partial P / \\partial d` of eq 18, vectorised over d.
+    """Derivative :math:`\\partial P / \\partial d` of eq 18, vectorised over d
+    (``docs/method.md`` (M16)).
 
     .. math::
 
@@ -136,7 +139,7 @@ def collision_gradient(
     beta: float = 2.0,
     d_floor: float = DEFAULT_DISTANCE_FLOOR,
 ) -> NDArray[np.float64]:
-    """Collision gradient of one pair by the chain rule, eqs 12 and 20.
+    """Collision gradient of one pair by the chain rule, eqs 12 and 20 (``docs/method.md`` (M17)).
 
     .. math::
 
@@ -160,7 +163,8 @@ def collision_gradient(
 
 
 def collision_weights(grad_P: ArrayLike, prev_abs_grad_P: ArrayLike | None) -> NDArray[np.float64]:
-    """Diagonal of one pair's collision weighting matrix :math:`W_{COL_j}`, eqs 15-16.
+    """Diagonal of one pair's collision weighting matrix :math:`W_{COL_j}`, eqs 15-16
+    (``docs/method.md`` (M18)).
 
     .. math::
 
@@ -189,7 +193,7 @@ def composite_weights(
     num_checked_pairs: int,
     max_weight: float = MAX_WEIGHT,
 ) -> NDArray[np.float64]:
-    """Diagonal of the composite weighting matrix W, eqs 21-23.
+    """Diagonal of the composite weighting matrix W, eqs 21-23 (``docs/method.md`` (M19)-(M20)).
 
     .. math::
 
@@ -197,9 +201,9 @@ def composite_weights(
         W = a W_{JL} + (1 - a) W_{COL}, \\qquad a = \\frac{1}{N_c + 1}.
 
     Of the :math:`N_c` checked pairs only the k rows of ``w_col_pairs`` are given; the
-    other :math:`N_c - k` pairs (culled, far away) have a negligible potential and
-    contribute :math:`W_{COL_j} = I`. :math:`N_c = 0` gives :math:`W = W_{JL}`. The
-    result is capped at ``max_weight`` so eq 8 stays finite.
+    other :math:`N_c - k` pairs (culled, far away) have a small potential, see
+    ``docs/method.md`` (M19), and contribute :math:`W_{COL_j} = I`. :math:`N_c = 0` gives
+    :math:`W = W_{JL}`. The result is capped at ``max_weight`` so eq 8 stays finite.
 
     Args:
         w_jl: Diagonal of :math:`W_{JL}`, shape (n,) (ones without joint-limit weighting).

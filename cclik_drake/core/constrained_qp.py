@@ -1,7 +1,8 @@
 """The ``constrained_qp`` step: eq 7's task command solved as a small QP with the joint
 limits, joint speeds and eq 24's normal-velocity condition as hard inequalities.
 
-Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every deviation):
+Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every deviation;
+``docs/method.md`` (M35) the summary):
 
 .. math::
 
@@ -26,9 +27,11 @@ The first is a joint-limit *velocity damper* (a joint may approach its limit no 
 than exponentially, at rate ``ξ_J``); the second is eq 24's condition on the normal
 velocity of a pair (eq 13/14 gradient), written as an inequality with the same damper
 shape (a pair approaches the safety distance ``d_s`` no faster than exponentially at
-rate ``ξ_C``, and is pushed back out below it). ``W`` of eqs 9-23 is not needed: the
-constraints act only when binding, so joints are never slowed before their limits
-(eq 10's drawback) and no Δ rule is involved (eq 16's flicker).
+rate ``ξ_C``, and is pushed back out below it); beyond ``d_s`` the approach speed is also
+at most the braking curve ``sqrt(2 a_C (d_j - d_s))`` (``collision_deceleration``).
+``W`` of eqs 9-23 is not needed: the constraints act only when binding, so joints are
+never slowed before their limits (eq 10's drawback) and no Δ rule is involved (eq 16's
+flicker).
 
 When the collision inequalities cannot all hold together with the joint bounds, they
 become soft (the least violation in the QP's sense), so the step always has a solution.
@@ -189,8 +192,9 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
              q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
              qdot_max: NDArray[np.float64] | None, pair_distance: NDArray[np.float64],
              pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
-    """The QP of the module docstring for one step: :func:`build_qp_reference`, computed by
-    the compiled kernel when it is available (:mod:`cclik_drake.core.kernels`)."""
+    """The QP of the module docstring for one step (``docs/method.md`` (M35)):
+    :func:`build_qp_reference`, computed by the compiled kernel when it is available
+    (:mod:`cclik_drake.core.kernels`)."""
     if kernels.native is None:
         return build_qp_reference(
             config, J=J, v=v, q=q, q_min=q_min, q_max=q_max, q_nominal=q_nominal,
@@ -217,7 +221,8 @@ def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
                        qdot_max: NDArray[np.float64] | None,
                        pair_distance: NDArray[np.float64],
                        pair_gradient: NDArray[np.float64], dt: float) -> QpProblem:
-    """The QP of the module docstring for one step, in numpy (the reference).
+    """The QP of the module docstring for one step, in numpy (the reference;
+    ``docs/method.md`` (M35)).
 
     Args:
         config: Validated parameters.

@@ -1,4 +1,5 @@
-"""Gradient projection baseline: collision-potential descent in the task null space (sec. III)."""
+"""Gradient projection baseline: collision-potential descent in the task null space (sec. III;
+``docs/method.md`` (M22))."""
 
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ def gradient_projection_velocity(
     k: float,
     damping: float,
 ) -> NDArray[np.float64]:
-    """Gradient projection baseline: eq 7 plus a null-space term (section III, [1], [13]).
+    """Gradient projection baseline: eq 7 plus a null-space term (section III, [1], [13];
+    ``docs/method.md`` (M22)).
 
     .. math::
 

@@ -13,7 +13,8 @@ column ``j`` of the point's translational Jacobian (with respect to the joint ra
 
 and zero for every joint not on that path (the geometric Jacobian). Given the world
 poses of the bodies (one forward-kinematics pass), this gives the Jacobians of every
-descriptor and witness point at once, instead of one Drake call per point or body.
+descriptor and witness point at once, instead of one Drake call per point or body
+(``docs/method.md`` (M3); the compiled ``world_kinematics`` mirrors it).
 """
 
 from __future__ import annotations
@@ -117,7 +118,8 @@ def joint_axes_in_world(axes: JointAxes, R_WB: NDArray[np.float64], p_WB: NDArra
 
 def point_jacobians(world: WorldAxes, p_W: NDArray[np.float64], body: NDArray[np.int_]
                     ) -> NDArray[np.float64]:
-    """Translational Jacobians (k, 3, nv) of world points ``p_W`` (k, 3) on bodies ``body``.
+    """Translational Jacobians (k, 3, nv) of world points ``p_W`` (k, 3) on bodies ``body``
+    (``docs/method.md`` (M3)).
 
     Args:
         world: From :func:`world_axes`.

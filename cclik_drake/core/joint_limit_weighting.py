@@ -1,4 +1,5 @@
-"""Joint-limit potential, its gradient and the joint-limit weighting matrix (eqs 9-10)."""
+"""Joint-limit potential, its gradient and the joint-limit weighting matrix (eqs 9-10;
+``docs/method.md`` (M10)-(M12))."""
 
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def _check_limits(
 
 
 def joint_limit_potential(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> float:
-    """Joint-limit performance criterion :math:`H(q)` of [14] whose gradient is eq 9's.
+    """Joint-limit performance criterion :math:`H(q)` of [14] whose gradient is eq 9's
+    (``docs/method.md`` (M10)).
 
     .. math::
 
@@ -86,7 +88,8 @@ def _chan_dubey(q, lo, hi):
 
 
 def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> NDArray[np.float64]:
-    """Joint-limit gradient :math:`\\partial H / \\partial q_i` (the equation after eq 9).
+    """Joint-limit gradient :math:`\\partial H / \\partial q_i` (the equation after eq 9;
+    ``docs/method.md`` (M11)).
 
     .. math::
 
@@ -134,7 +137,7 @@ def joint_limit_gradient(q: ArrayLike, q_min: ArrayLike, q_max: ArrayLike) -> ND
 
 
 def gradient_weights(grad: ArrayLike, prev_abs_grad: ArrayLike | None) -> NDArray[np.float64]:
-    """The gradient-magnitude weighting rule shared by eq 10 and eq 16.
+    """The gradient-magnitude weighting rule shared by eq 10 and eq 16 (``docs/method.md`` (M12)).
 
     .. math::
 
@@ -173,7 +176,8 @@ def gradient_weights(grad: ArrayLike, prev_abs_grad: ArrayLike | None) -> NDArra
 
 
 def joint_limit_weights(grad: ArrayLike, prev_abs_grad: ArrayLike | None) -> NDArray[np.float64]:
-    """Diagonal of the joint-limit weighting matrix :math:`W_{JL}`, eq 10.
+    """Diagonal of the joint-limit weighting matrix :math:`W_{JL}`, eq 10
+    (``docs/method.md`` (M12)).
 
     .. math::
 

@@ -1,9 +1,10 @@
 """The compiled per-step kernels (``_kernels.cpp``, built by ``pip install``), if present.
 
 They compute what numpy functions of this package compute, faster on the small matrices
-of one controller step: the descriptor and witness-point Jacobians from the joint axes
-(:mod:`cclik_drake.core.joint_axes`, used by ``RobotKinematics.evaluate``) and the
-``constrained_qp`` problem (:func:`cclik_drake.core.constrained_qp.build_qp`). The numpy
+of one controller step: the forward kinematics, the descriptor and witness-point Jacobians
+from the joint axes and the distance gradients (:mod:`cclik_drake.core.joint_axes`, used
+by ``RobotKinematics.evaluate``; ``docs/method.md`` (M2)-(M3), (M14)) and the
+``constrained_qp`` problem (:func:`cclik_drake.core.constrained_qp.build_qp`, (M35)). The numpy
 code stays the reference: the tests compare the two, and it runs wherever the kernels are
 missing (no C++ compiler at install) or turned off with ``CCLIK_DRAKE_PURE_PYTHON=1``.
 """

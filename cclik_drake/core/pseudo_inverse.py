@@ -1,4 +1,5 @@
-"""Weighted, damped (regularized) right pseudo-inverse of the task Jacobian (eq 8).
+"""Weighted, damped (regularized) right pseudo-inverse of the task Jacobian (eq 8;
+``docs/method.md`` (M8)).
 
 Every function works on the *symmetrically scaled* Jacobian
 :math:`\\hat J = J W^{-1/2}` (columns scaled by :math:`1/\\sqrt{w_i}`), because
@@ -105,7 +106,7 @@ def _use_svd(lam: float, Jh: NDArray[np.float64]) -> bool:
 
 
 def weighted_damped_pinv(J: ArrayLike, w: ArrayLike | None, damping: float) -> NDArray[np.float64]:
-    """Weighted, damped right pseudo-inverse :math:`J^*` of eq 8.
+    """Weighted, damped right pseudo-inverse :math:`J^*` of eq 8 (``docs/method.md`` (M8)).
 
     .. math::
 
@@ -155,7 +156,8 @@ def weighted_damped_pinv(J: ArrayLike, w: ArrayLike | None, damping: float) -> N
 def solve_weighted_damped(
     J: ArrayLike, w: ArrayLike | None, damping: float, rhs: ArrayLike
 ) -> NDArray[np.float64]:
-    """Applies the weighted damped pseudo-inverse to a task vector: :math:`J^* b` (eq 8).
+    """Applies the weighted damped pseudo-inverse to a task vector: :math:`J^* b` (eq 8;
+    ``docs/method.md`` (M8)).
 
     .. math::
 
@@ -209,7 +211,8 @@ def damping_schedule(
     max_damping: float,
     singular_threshold: float,
 ) -> float:
-    """Variable damping that grows near singularities (used in eq 8's :math:`\\lambda`).
+    """Variable damping that grows near singularities (used in eq 8's :math:`\\lambda`;
+    ``docs/method.md`` (M9)).
 
     Maciejewski / Nakamura style: with :math:`\\sigma_{min}` the smallest singular
     value of :math:`J W^{-1/2}` (the matrix actually inverted in eq 8),

@@ -3,7 +3,8 @@
 The paper gives the idea (redirect the collision point along the tangent of a virtual
 surface once :math:`d < d_c`, blend to avoid discontinuities, lower the feedback gain
 as d decreases, eq 24) but not every formula. This module implements the following
-formulation, evaluated afresh at every control step (stateless).
+formulation, evaluated afresh at every control step (stateless); ``docs/method.md``
+(M23)-(M29) numbers its equations.
 
 **Inputs.** For each of k pairs: distance :math:`d_j` [m], distance gradient
 :math:`g_j = \\partial d_j/\\partial q` (n,) [m/rad], unit normal :math:`\\hat n_j`
@@ -18,15 +19,15 @@ a restoring rate :math:`\\kappa` [1/s]. :math:`E_l` (m, 3) selects descriptor l'
 position rows: all 3 rows for 3-row descriptors, rows 3-5 of a 6-row descriptor
 (eq 2's order :math:`[\\omega_k\\; \\dot p_k]`).
 
-**1. Blend.** :math:`s_j = S\\big(\\mathrm{clip}((d_c - d_j)/(d_c/2), 0, 1)\\big)`,
+**1. Blend (M24).** :math:`s_j = S\\big(\\mathrm{clip}((d_c - d_j)/(d_c/2), 0, 1)\\big)`,
 :math:`S(t) = 3t^2 - 2t^3`: 0 for :math:`d_j \\ge d_c`, 1 for :math:`d_j \\le d_c/2`,
 :math:`C^1` with zero slope at both ends. A pair is *active* when :math:`s_j > 0`.
 
-**2. Gain reduction (eq 24's K').** :math:`\\gamma_l = 1 - \\max_{j: l \\in T_j} s_j`
+**2. Gain reduction (eq 24's K'; M25).** :math:`\\gamma_l = 1 - \\max_{j: l \\in T_j} s_j`
 (1 when no active pair redirects l), :math:`K' = \\mathrm{diag}(\\gamma) K` on all
 rows of descriptor l, and :math:`v' = \\dot x_r + K' e`.
 
-**3. Required normal velocity.** Nominal :math:`v_{n,j} = g_j^T J^* v'`, target
+**3. Required normal velocity (M26).** Nominal :math:`v_{n,j} = g_j^T J^* v'`, target
 
 .. math::
 
@@ -38,7 +39,7 @@ approach is slowed by the factor :math:`1 - s_j`; at or below :math:`d_c/2` no
 approach is allowed and a penetration of the :math:`d_c/2` surface is pushed back
 out at rate :math:`\\kappa`.
 
-**4. Redirect (the task-level correction).** Direction
+**4. Redirect (the task-level correction; M27, M28).** Direction
 :math:`u_j = |T_j|^{-1} \\sum_{(l,\\sigma) \\in T_j} \\sigma E_l \\hat n_j` (m,),
 modified reference :math:`\\dot x_r' = \\dot x_r + \\sum_j c_j u_j` with speeds
 :math:`c_j \\ge 0` [m/s]; only the normal component of the descriptor's velocity
@@ -69,7 +70,7 @@ while for :math:`s = 1` (all pairs within :math:`d_c/2`) it is exactly
 eq 24.
 
 **5. Joint-space fallback (a deviation from the paper that guarantees the
-property).** Remaining deficits, with the same :math:`s_i` weighting of other pairs'
+property; M29).** Remaining deficits, with the same :math:`s_i` weighting of other pairs'
 redirects, :math:`r_i = t_i - (v_{n,i} + A_{ii} c_i + s_i \\sum_{j \\ne i} A_{ij} c_j)`.
 If any :math:`r_i > 0` the correction :math:`\\delta = W^{-1} \\sum_j g_j \\mu_j`,
 :math:`\\mu \\ge 0`, minimizing
@@ -158,7 +159,8 @@ class VirtualSurfaceResult(NamedTuple):
 
 
 def smoothstep_blend(d: ArrayLike, d_c: float) -> NDArray[np.float64]:
-    """Blend :math:`s(d)` of the virtual surface (section V; step 1 of the module docstring).
+    """Blend :math:`s(d)` of the virtual surface (section V; step 1 of the module docstring;
+    ``docs/method.md`` (M24)).
 
     .. math::
 
@@ -180,7 +182,8 @@ def smoothstep_blend(d: ArrayLike, d_c: float) -> NDArray[np.float64]:
 def descriptor_gain_scale(
     blend: ArrayLike, targets: Sequence[Sequence[tuple[int, int]]], num_descriptors: int
 ) -> NDArray[np.float64]:
-    """Per-descriptor factor :math:`\\gamma_l` of eq 24's reduced gain :math:`K'`.
+    """Per-descriptor factor :math:`\\gamma_l` of eq 24's reduced gain :math:`K'`
+    (``docs/method.md`` (M25)).
 
     .. math::
 
@@ -205,7 +208,8 @@ def descriptor_gain_scale(
 def modified_reference_position(
     p_ref: ArrayLike, p: ArrayLike, gain_scale: ArrayLike
 ) -> NDArray[np.float64]:
-    """Modified reference position :math:`p_r'` with :math:`K' e = K e'` (eq 24).
+    """Modified reference position :math:`p_r'` with :math:`K' e = K e'` (eq 24;
+    ``docs/method.md`` (M25)).
 
     .. math::
 
@@ -230,7 +234,8 @@ def modified_reference_position(
 
 
 def _least_distance(G: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """Minimal-norm x with ``G x >= h`` (LDP, Lawson & Hanson ch. 23); None if infeasible."""
+    """Minimal-norm x with ``G x >= h`` (LDP, Lawson & Hanson ch. 23); None if infeasible
+    (``docs/method.md`` (M28))."""
     p, n = G.shape
     if p == 0 or (h <= 0.0).all():
         return np.zeros(n)
@@ -258,7 +263,8 @@ def _least_distance(G: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[n
 
 
 def _coupled(M: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Row i of M with its off-diagonal (cross-pair) entries weighted by s_i."""
+    """Row i of M with its off-diagonal (cross-pair) entries weighted by s_i
+    (``docs/method.md`` (M28))."""
     M_tilde = M * s[:, None]
     np.fill_diagonal(M_tilde, np.diag(M))
     return M_tilde
@@ -271,7 +277,8 @@ def _joint_correction(
     needs: NDArray[np.bool_],
     w: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Step 5: the joint correction delta = W^-1 G^T mu of the module docstring."""
+    """Step 5: the joint correction delta = W^-1 G^T mu of the module docstring
+    (``docs/method.md`` (M29))."""
     ka, n = G.shape
     w_inv_sqrt = 1.0 / np.sqrt(w)  # (n,)
     G = G * w_inv_sqrt  # (ka, n) = G W^-1/2: the W metric becomes the Euclidean one
@@ -385,7 +392,8 @@ def virtual_surface_velocity(
     min_redirect_effect: float = 1e-3,
     joint_weights: ArrayLike | None = None,
 ) -> VirtualSurfaceResult:
-    """Virtual-surface CLIK, eq 24: :math:`\\dot q = J^* (\\dot x_r' + K' e)` (+ fallback).
+    """Virtual-surface CLIK, eq 24: :math:`\\dot q = J^* (\\dot x_r' + K' e)` (+ fallback;
+    ``docs/method.md`` (M23)).
 
     .. math::
 
@@ -454,7 +462,7 @@ def virtual_surface_velocity(
     gain_scale = np.repeat(gamma, r)  # (m,)
     v = x_dot_ref + gain_scale * gains * error  # (m,) = v'
 
-    # Step 3: target normal velocities and deficits of the active pairs.
+    # Step 3 (docs/method.md (M26)): target normal velocities and deficits of the active pairs.
     idx = np.flatnonzero(active)  # (ka,)
     G_act = G[idx]  # (ka, n)
     s_act = s[idx]
@@ -464,7 +472,7 @@ def virtual_surface_velocity(
     )  # (ka,)
     b = target - v_n  # (ka,)
 
-    # Step 4: redirect directions u_j and speeds c_j.
+    # Step 4 (docs/method.md (M27)-(M28)): redirect directions u_j and speeds c_j.
     offset = 3 if r == 6 else 0
     U = np.zeros((m, idx.size))  # (m, ka) columns u_j
     for col, j in enumerate(idx):

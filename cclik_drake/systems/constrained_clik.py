@@ -1,5 +1,5 @@
 """The constrained CLIK as a Drake ``LeafSystem`` (eqs 7-8 with the weighting of eqs 9-23,
-the virtual surface of eq 24, and the baselines)."""
+the virtual surface of eq 24, and the baselines; ``docs/method.md`` (M30), (M34))."""
 
 
 import logging
@@ -33,7 +33,8 @@ __all__ = [
 ]
 
 def _redirect_targets(robot: RobotModel, task_names: Sequence[str]) -> list[list[tuple]]:
-    """Which descriptors can move each checked pair apart (for the virtual surface).
+    """Which descriptors can move each checked pair apart (for the virtual surface;
+    ``docs/method.md`` (M30)).
 
     For each side of a pair, the side's body is followed down its chain (towards the
     hand) to the nearest descriptor of the task set that lies distal to the body — the

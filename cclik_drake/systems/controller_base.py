@@ -269,7 +269,7 @@ class JointPositionController(LeafSystem):
                              fallback: bool) -> None:
         """:meth:`_finish_step` for a ``q̇`` that already respects the speed and position
         limits up to a solver tolerance (a QP step): ``q̇`` is clipped to the speed limit
-        instead of scaled, and ``q`` clamped (counted) as there."""
+        instead of scaled, and ``q`` clamped (counted) as there (``docs/method.md`` (M34))."""
         discrete = context.get_discrete_state(self._counters_index).get_value()
         # np.minimum/np.maximum: the same as np.clip, with less call overhead per step.
         if self._qdot_max is not None:
@@ -292,7 +292,8 @@ class JointPositionController(LeafSystem):
     def _finish_step(self, context: Context, state: State, *, started: float,
                      q: np.ndarray, qdot: np.ndarray, error: np.ndarray,
                      fallback: bool) -> None:
-        """Limit, integrate and clamp ``q̇``; write ``q``, ``q̇``, the error and counters.
+        """Limit, integrate and clamp ``q̇``; write ``q``, ``q̇``, the error and counters
+        (``docs/method.md`` (M34)).
 
         The joint velocity is scaled down uniformly to the limit, ``q ← q + Δt q̇``, and
         ``q`` is clamped to the joint limits (counted when it overshoots by more than

@@ -1,4 +1,5 @@
-"""Drake's own ``DifferentialInverseKinematicsSystem`` as a drop-in for ConstrainedClik.
+"""Drake's own ``DifferentialInverseKinematicsSystem`` as a drop-in for ConstrainedClik
+(``docs/method.md`` (M36)).
 
 The ``drake_diffik`` method: the same model, task frames, references, checked pairs,
 controller rate and joint-state integration as :class:`ConstrainedClik`, but the joint
@@ -254,7 +255,8 @@ def make_diffik_system(cfg: DrakeDiffIkConfig, *, checker: SceneGraphCollisionCh
                        robot: RobotModel, frame_names: Sequence[str], time_step: float,
                        joint_velocity_limit_scale: float
                        ) -> DifferentialInverseKinematicsSystem:
-    """Drake's ``DifferentialInverseKinematicsSystem`` with the ``drake_diffik`` recipe.
+    """Drake's ``DifferentialInverseKinematicsSystem`` with the ``drake_diffik`` recipe
+    (``docs/method.md`` (M36)).
 
     Args:
         cfg: The recipe.
@@ -298,7 +300,8 @@ def make_diffik_system(cfg: DrakeDiffIkConfig, *, checker: SceneGraphCollisionCh
 
 
 class DrakeDiffIk(JointPositionController):
-    """Drake's ``DifferentialInverseKinematicsSystem`` with the ports of ConstrainedClik.
+    """Drake's ``DifferentialInverseKinematicsSystem`` with the ports of ConstrainedClik
+    (``docs/method.md`` (M36)).
 
     Every ``1/rate`` seconds it forms the task command of every descriptor frame
     (``V_d = ẋ_r + K (x_r − x)``, translation only, the same command and gains

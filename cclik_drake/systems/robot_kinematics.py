@@ -2,7 +2,8 @@
 
 This is the only place where ``MultibodyPlant`` Jacobians and ``SceneGraph`` signed-distance
 results are read; everything downstream (``cclik_drake.core``) sees arrays only
-(``cclik_drake.core`` never imports pydrake).
+(``cclik_drake.core`` never imports pydrake). Eqs 1-6 and 13-14: ``docs/method.md``
+(M1)-(M3), (M14).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ _ORIGIN = np.zeros(3)
 
 
 class TaskKinematics(NamedTuple):
-    """Positions and translational Jacobians of the task descriptors.
+    """Positions and translational Jacobians of the task descriptors (``docs/method.md`` (M2)).
 
     Attributes:
         p_W: (nt, 3) descriptor positions in world [m].
@@ -61,7 +62,8 @@ class PairDistances(NamedTuple):
         J_b: (k, 3, n) translational Jacobian of the witness point on B (zero for a
             world-fixed obstacle).
         gradient: (k, n) distance gradient ``∂d/∂q = nhat_BA_Wᵀ (J_a − J_b)`` (eq 13/14 with
-            Drake's normal; equal to eq 13's ``(p_a − p_b)/d`` form for separated pairs).
+            Drake's normal; equal to eq 13's ``(p_a − p_b)/d`` form for separated pairs;
+            ``docs/method.md`` (M14)).
     """
 
     distance: np.ndarray
@@ -229,7 +231,8 @@ class RobotKinematics:
 
     def evaluate(self, root_context: Context, *, jacobian_distance: float,
                  max_distance: float = np.inf) -> tuple[TaskKinematics, PairDistances]:
-        """:meth:`task_kinematics` and :meth:`pair_distances` in one pass of body poses."""
+        """:meth:`task_kinematics` and :meth:`pair_distances` in one pass of body poses
+        (eqs 1-6, 13-14; ``docs/method.md`` (M1)-(M2), (M14))."""
         if self._axes is None:
             return (self.task_kinematics(root_context),
                     self.pair_distances(root_context, jacobian_distance=jacobian_distance,
@@ -373,6 +376,8 @@ class RobotKinematics:
 
     def _pair_result(self, distance: np.ndarray, witness: tuple, J: np.ndarray,
                      k: int) -> PairDistances:
+        """The distance gradients of eq 13/14 from the witness Jacobians
+        (``docs/method.md`` (M14); numpy reference of the compiled ``world_kinematics``)."""
         active, p_W, _, nhat_BA_W = witness
         J_a, J_b = J[:k], J[k:]
         gradient = (nhat_BA_W[:, None, :] @ (J_a - J_b))[:, 0, :]  # (k, n)

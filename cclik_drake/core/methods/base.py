@@ -125,7 +125,7 @@ class StepInput(NamedTuple):
 
 
 class StepHistory(NamedTuple):
-    """What the Delta rules of eqs 10 and 16 remember between steps."""
+    """What the Delta rules of eqs 10 and 16 remember between steps (``docs/method.md`` (M12))."""
 
     #: |dH/dq| of the previous step, shape (n,), or None (first step).
     prev_abs_grad_H: NDArray[np.float64] | None
@@ -290,7 +290,8 @@ class Method:
 
     def limit_velocity(self, config: Any, x: CheckedInput, inp: StepInput,
                        result: StepResult) -> StepResult:
-        """Joint-velocity limits (not in the paper) that keep the constraint guarantees.
+        """Joint-velocity limits (not in the paper) that keep the constraint guarantees
+        (``docs/method.md`` (M33)).
 
         The default: the over-limit joints are saturated and the task is re-solved with
         the others (:func:`~cclik_drake.core.clik.saturate_joint_velocity`, same W and

@@ -1,4 +1,5 @@
-"""Method ``clik``: the unconstrained CLIK of eqs 7-8 with W = I (the paper's baseline)."""
+"""Method ``clik``: the unconstrained CLIK of eqs 7-8 with W = I (the paper's baseline;
+``docs/method.md`` (M21))."""
 
 import numpy as np
 

@@ -1,6 +1,6 @@
 """Method ``constrained_qp`` (the default; beyond the paper): eq 7 as a QP with joint
 limits, joint speeds and eq 24's normal velocity as inequalities
-(``cclik_drake.core.constrained_qp``; ``docs/constrained_qp.md``)."""
+(``cclik_drake.core.constrained_qp``; ``docs/constrained_qp.md``, ``docs/method.md`` (M35))."""
 
 import numpy as np
 

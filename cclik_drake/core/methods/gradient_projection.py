@@ -1,5 +1,5 @@
 """Method ``gradient_projection``: the section III baseline, null-space descent of the
-collision potential of eq 17."""
+collision potential of eq 17 (``docs/method.md`` (M22))."""
 
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.

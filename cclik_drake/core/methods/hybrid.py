@@ -1,4 +1,5 @@
-"""Method ``hybrid``: eq 24 with the weighted J*_W of eqs 9-23 (section V's combination)."""
+"""Method ``hybrid``: eq 24 with the weighted J*_W of eqs 9-23 (section V's combination;
+``docs/method.md`` (M23))."""
 
 from cclik_drake.core.methods.base import (
     CheckedInput,

@@ -1,4 +1,5 @@
-"""Method ``virtual_surface``: the redirection of eq 24 with W = I (section V)."""
+"""Method ``virtual_surface``: the redirection of eq 24 with W = I (section V;
+``docs/method.md`` (M23))."""
 
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
@@ -66,7 +67,8 @@ class VirtualSurfaceConfig:
 
 def redirected_step(vs: VirtualSurfaceConfig, d_c: float, x: CheckedInput, inp: StepInput,
                     w: NDArray[np.float64], lam: float, history: StepHistory) -> StepResult:
-    """Eq 24, q̇ = J*_W (ẋ_r' + K' e) + δ, with critical distance ``d_c``.
+    """Eq 24, q̇ = J*_W (ẋ_r' + K' e) + δ, with critical distance ``d_c``
+    (``docs/method.md`` (M23)).
 
     Without a pair inside d_c eq 24 reduces to eq 7: one solve instead of forming J*.
     The restoring rate is capped at ``1/inp.dt`` so one step never pushes a pair beyond

@@ -1,5 +1,6 @@
 """Method ``weighting``: the joint-limit and collision weighting matrix W (eqs 9-23)
-in the weighted CLIK of eqs 7-8 (the paper's proposed method)."""
+in the weighted CLIK of eqs 7-8 (the paper's proposed method; ``docs/method.md``
+(M10)-(M20))."""
 
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
@@ -98,7 +99,8 @@ class WeightingConfig:
 
 def _predicted_weights(grad: NDArray[np.float64], qdot0: NDArray[np.float64]
                        ) -> NDArray[np.float64]:
-    """``delta_rule="predicted_motion"``: 1 + |g_i| where q̇0_i increases the potential."""
+    """``delta_rule="predicted_motion"``: 1 + |g_i| where q̇0_i increases the potential
+    (``docs/method.md`` (M13))."""
     return np.where(grad * qdot0 > 0.0, 1.0 + np.abs(grad), 1.0)
 
 
@@ -106,7 +108,8 @@ def joint_weights(
     cfg: WeightingConfig, x: CheckedInput, num_checked_pairs: int, history: StepHistory,
     damping: float = 0.0,
 ) -> tuple[NDArray[np.float64], StepHistory]:
-    """Composite W of eqs 10, 16, 21-23 and the history for the next step.
+    """Composite W of eqs 10, 16, 21-23 and the history for the next step
+    (``docs/method.md`` (M11)-(M20)).
 
     Vectorised over the k pairs: row j of the (k, n) arrays is pair ``x.keys[j]``
     (eq 20's chain rule row by row, then eq 16's rule against that pair's own history).
