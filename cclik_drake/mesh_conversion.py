@@ -1,7 +1,9 @@
-"""STL collision meshes -> OBJ, so that Drake's proximity role can read a user's URDF.
+"""STL collision meshes -> OBJ, so that Drake's proximity role can read a user's URDF or
+SDFormat model (MJCF models are passed to Drake's parser as they are).
 
 Drake's collision (proximity) geometry reads ``.obj``, ``.vtk`` and ``.gltf`` meshes, not
-``.stl`` (Unitree's G1 ships STL collision meshes). :func:`urdf_for_drake` converts each
+``.stl`` (Unitree's G1 ships STL collision meshes). :func:`urdf_for_drake` (and
+:func:`sdformat_for_drake`) converts each
 STL collision mesh with ``trimesh`` into ``<cache>/meshes/<sha256 of the STL>.obj``
 (:func:`cclik_drake.paths.cache_dir`, never next to the user's files; the OBJ is the
 mesh's convex hull, which is what Drake's distance queries use) and returns the
@@ -30,7 +32,8 @@ import numpy as np
 from cclik_drake.exceptions import ModelError
 from cclik_drake.paths import cache_dir
 
-__all__ = ["HULL_TOLERANCE_M", "convert_stl_to_obj", "simplified_hull", "urdf_for_drake"]
+__all__ = ["HULL_TOLERANCE_M", "convert_stl_to_obj", "sdformat_for_drake", "simplified_hull",
+           "urdf_for_drake"]
 
 HULL_TOLERANCE_M = 0.001
 """How far the simplified hull of a collision mesh may stick out of the exact hull [m]
@@ -44,9 +47,9 @@ _START_DIRECTIONS = [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in 
 
 def _resolve_mesh(filename: str, model_path: Path,
                   package_path: Callable[[str], Path | None]) -> Path:
-    """The file a URDF mesh ``filename`` refers to (package://, file:// or relative)."""
-    if filename.startswith("package://"):
-        rest = filename[len("package://"):]
+    """The file a mesh ``filename`` refers to (package://, model://, file:// or relative)."""
+    if filename.startswith(("package://", "model://")):
+        rest = filename.partition("://")[2]
         package, _, relative = rest.partition("/")
         folder = package_path(package)
         if folder is None:
@@ -146,6 +149,38 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
         if os.path.exists(tmp):
             os.unlink(tmp)
     return out
+
+
+def sdformat_for_drake(model_path: Path,
+                       package_path: Callable[[str], Path | None]) -> str | None:
+    """SDFormat text with STL collision meshes replaced by cached OBJs, or None if none.
+
+    As :func:`urdf_for_drake`: a ``<collision>``'s ``<geometry><mesh><uri>`` naming an
+    STL points at its cached OBJ, and every other relative ``<uri>`` (visual meshes,
+    ``<include>``) is made absolute, so that the text parses from anywhere.
+
+    Raises:
+        ModelError: Invalid XML, or an STL that cannot be read.
+    """
+    try:
+        tree = ET.parse(model_path)
+    except (ET.ParseError, OSError) as exc:
+        raise ModelError(f"cannot load robot model {model_path}: {exc}") from None
+    root = tree.getroot()
+    collision_uris = {id(uri) for collision in root.iter("collision")
+                      for uri in collision.iterfind("geometry/mesh/uri")}
+    converted = False
+    for uri in root.iter("uri"):
+        filename = (uri.text or "").strip()
+        if id(uri) in collision_uris and filename.lower().endswith(".stl"):
+            resolved = _resolve_mesh(filename, model_path, package_path)
+            uri.text = convert_stl_to_obj(resolved, model_path=model_path).as_uri()
+            converted = True
+        elif filename and "://" not in filename:  # package://, model://: Drake resolves
+            uri.text = _resolve_mesh(filename, model_path, package_path).resolve().as_uri()
+    if not converted:
+        return None
+    return ET.tostring(root, encoding="unicode")
 
 
 def urdf_for_drake(model_path: Path,

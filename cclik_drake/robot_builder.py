@@ -36,7 +36,7 @@ from pydrake.multibody.tree import (
 from pydrake.systems.framework import DiagramBuilder
 
 from cclik_drake.exceptions import ModelError
-from cclik_drake.mesh_conversion import urdf_for_drake
+from cclik_drake.mesh_conversion import sdformat_for_drake, urdf_for_drake
 from cclik_drake.motion.descriptors import DESCRIPTORS
 from cclik_drake.robot_description import RobotDescription
 
@@ -87,17 +87,20 @@ def _parse(plant: MultibodyPlant, description: RobotDescription,
     _populate_packages(parser, description, model)
     try:
         text = None
-        if model.suffix.lower() == ".urdf":
-            package_map = parser.package_map()
+        kind = model.suffix.lower().lstrip(".")
+        package_map = parser.package_map()
 
-            def package_path(name: str) -> Path | None:
-                # Only packages the model names are looked up (GetPath of a remote
-                # package such as drake_models would download it).
-                return Path(package_map.GetPath(name)) if package_map.Contains(name) else None
+        def package_path(name: str) -> Path | None:
+            # Only packages the model names are looked up (GetPath of a remote
+            # package such as drake_models would download it).
+            return Path(package_map.GetPath(name)) if package_map.Contains(name) else None
 
+        if kind == "urdf":
             text = urdf_for_drake(model, package_path)
+        elif kind == "sdf":
+            text = sdformat_for_drake(model, package_path)
         if text is not None:
-            instances = parser.AddModelsFromString(text, "urdf")
+            instances = parser.AddModelsFromString(text, kind)
         else:
             instances = parser.AddModels(str(model))
     except ModelError as exc:
@@ -113,6 +116,15 @@ def _parse(plant: MultibodyPlant, description: RobotDescription,
 
 def _joints(plant: MultibodyPlant, instance: ModelInstanceIndex) -> list[Joint]:
     return [plant.get_joint(i) for i in plant.GetJointIndices(instance)]
+
+
+def _actuators(plant: MultibodyPlant, instance: ModelInstanceIndex) -> list:
+    """The joint actuators of ``instance`` (e.g. the SDFormat parser's, for joints with an
+    effort limit). ``GetJointActuatorIndices(instance)`` lists none before the plant is
+    finalized, so every actuator is filtered here."""
+    return [actuator for actuator in map(plant.get_joint_actuator,
+                                         plant.GetJointActuatorIndices())
+            if actuator.model_instance() == instance]
 
 
 def _root_bodies(plant: MultibodyPlant, instance: ModelInstanceIndex) -> list:
@@ -183,7 +195,7 @@ def _hold_joints(plant: MultibodyPlant, description: RobotDescription,
         if not fnmatch.filter(names, pattern):
             raise description.error(f"held_joints[{k}]", f"{pattern!r} matches no joint of "
                                     f"the model{_close(pattern, names)}")
-    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(instance)]
+    actuators = _actuators(plant, instance)
     for joint in _joints(plant, instance):
         if not description.is_held(joint.name()) or joint.num_positions() == 0:
             continue
@@ -230,15 +242,19 @@ def _apply_joint_settings(plant: MultibodyPlant, description: RobotDescription,
             raise description.error(f"nominal_pose.{name}", f"{q} is outside the joint's "
                                     f"limits [{lower}, {upper}]")
         joint.set_default_positions([q])
-    actuated = {int(plant.get_joint_actuator(i).joint().index())
-                for i in plant.GetJointActuatorIndices(instance)}
+    actuated = {int(actuator.joint().index()): actuator
+                for actuator in _actuators(plant, instance)}
     for name, joint in moving.items():
-        if int(joint.index()) in actuated or not _one_dof(joint):
+        if not _one_dof(joint):
             continue
         gains = description.gains_for(name)
         if gains is None:
             continue
-        actuator = plant.AddJointActuator(name, joint, gains.effort)
+        actuator = actuated.get(int(joint.index()))
+        if actuator is None:
+            actuator = plant.AddJointActuator(name, joint, gains.effort)
+        elif actuator.has_controller():
+            continue  # the model's own gains (drake:controller_gains)
         actuator.set_controller_gains(PdControllerGains(p=gains.p, d=gains.d))
 
 

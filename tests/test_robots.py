@@ -382,3 +382,59 @@ def test_bench_references_and_bare_loop_use_the_scenario_robot(shared_motions):
     np.testing.assert_array_equal(reference.position.value(t), expected.position.value(t))
     result = run_bare_diffik_scenario(scenario, reference=reference)
     assert result.q.shape == (21, len(h1.joint_names))
+
+
+TINY_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="tiny">
+  <link name="base">
+    <inertial><mass>5</mass><inertia><ixx>0.1</ixx><iyy>0.1</iyy><izz>0.1</izz></inertia>
+    </inertial>
+    <collision name="body"><geometry><box><size>0.2 0.2 0.4</size></box></geometry>
+    </collision>
+  </link>
+  <link name="arm"><pose>0 0.25 0.15 0 0 0</pose>
+    <inertial><mass>1</mass><inertia><ixx>0.01</ixx><iyy>0.01</iyy><izz>0.01</izz>
+    </inertia></inertial>
+    <collision name="ball"><pose>0 0 -0.3 0 0 0</pose>
+      <geometry><sphere><radius>0.05</radius></sphere></geometry></collision>
+  </link>
+  <joint name="shoulder" type="revolute"><parent>base</parent><child>arm</child>
+    <axis><xyz>1 0 0</xyz><limit><lower>-3</lower><upper>3</upper><effort>10</effort>
+    <velocity>5</velocity></limit></axis></joint>
+  <link name="m"><pose>0 -0.6 0.2 0 0 0</pose>
+    <collision name="cube"><geometry><mesh><uri>meshes/cube.STL</uri></mesh></geometry>
+    </collision>
+  </link>
+  <joint name="mw" type="fixed"><parent>base</parent><child>m</child></joint>
+</model></sdf>
+"""
+
+
+def test_stl_collision_mesh_of_an_sdformat_model_is_converted(tmp_path, monkeypatch):
+    """An SDFormat model's STL collision mesh (relative <uri>) loads through the cache,
+    and its distance to a sphere matches the point-box distance worked out by hand."""
+    trimesh = pytest.importorskip("trimesh")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    user = tmp_path / "user"
+    (user / "meshes").mkdir(parents=True)
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(user / "meshes" / "cube.STL")
+    (user / "tiny.sdf").write_text(TINY_SDF)
+    description = user / "tiny.yaml"
+    description.write_text(TINY_DESCRIPTION.format(more="", nominal="{torso_z: 1.0}", base="")
+                           .replace("model: tiny.urdf", "model: tiny.sdf"))
+    before = sorted(p.name for p in user.rglob("*"))
+    _, robot = load_robot_model(model_path=description)
+    assert sorted(p.name for p in user.rglob("*")) == before  # nothing written there
+    assert len(list((tmp_path / "cache" / "cclik_drake" / "meshes").glob("*.obj"))) == 1
+    discovery = discover_pairs(robot.description)
+    name = next(n for n in discovery.nominal_distance if n.startswith("arm/") and "|m/" in n)
+    centre, box = np.array([0, 0.25, 0.85]), np.array([0, -0.6, 1.2])
+    gap = np.maximum(np.abs(centre - box) - 0.05, 0.0)
+    assert discovery.nominal_distance[name] == pytest.approx(np.linalg.norm(gap) - 0.05,
+                                                             abs=1e-6)
+    # The SDFormat parser's own actuator (the joint's effort limit) gets the description's
+    # servo gains, as the model has none.
+    plant = robot.plant
+    actuator = next(plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()
+                    if plant.get_joint_actuator(i).joint().name() == "shoulder")
+    assert actuator.has_controller() and actuator.get_controller_gains().p == 100.0

@@ -184,7 +184,9 @@ def test_killed_worker_is_recorded_and_leaves_no_partial_file(library, tmp_path)
 def test_ctrl_c_keeps_a_valid_manifest_and_no_partial_file(library, tmp_path):
     out = tmp_path / "lib"
     (library / "cmu" / "corrupt.bvh").unlink()
-    for k in range(3):  # more clips, so that the interrupt lands mid-batch
+    # Many more clips than the interrupt's latency can finish (a clip of 0.4 s takes well
+    # under a second), so that the interrupt lands mid-batch.
+    for k in range(20):
         (library / "cmu" / f"copy{k}.bvh").symlink_to(library / BVH)
     process = subprocess.Popen(
         [sys.executable, "-m", "cclik_drake.cli", "batch", str(library), "--out", str(out),
@@ -201,7 +203,7 @@ def test_ctrl_c_keeps_a_valid_manifest_and_no_partial_file(library, tmp_path):
     assert "interrupted" in err and "Traceback" not in err
     data = _manifest(out)
     done = [e for e in data["clips"] if e["status"] == "done"]
-    assert 1 <= len(done) < 5
+    assert 1 <= len(done) < 21  # not all of the 21+ clips
     for entry in done:
         RunRecord.load(out / entry["outputs"][0])  # whole files only
     assert len(list(out.rglob("*.npz"))) == len(done)
