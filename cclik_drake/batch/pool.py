@@ -11,6 +11,7 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from multiprocessing.connection import wait
@@ -55,7 +56,22 @@ def _start(context) -> _Worker:
     parent, child = context.Pipe()
     process = context.Process(target=_worker_main, args=(child,), daemon=True,
                               name="cclik-batch-worker")
-    process.start()
+    # Ctrl-C reaches the whole process group, also a worker that is still starting (its
+    # imports take a second or more), before _worker_main can ignore it. A process that
+    # starts with SIGINT ignored keeps it ignored (exec keeps SIG_IGN, and Python then
+    # installs no KeyboardInterrupt handler), so it is ignored while the worker starts;
+    # it is blocked meanwhile, so that a Ctrl-C of that moment stays pending for the
+    # driver instead of being lost. (signal.signal works in the main thread only.)
+    main = threading.current_thread() is threading.main_thread()
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        process.start()
+    finally:
+        if main:
+            signal.signal(signal.SIGINT,
+                          signal.default_int_handler if previous is None else previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     child.close()
     return _Worker(process=process, conn=parent)
 

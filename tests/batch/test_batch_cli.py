@@ -209,3 +209,20 @@ def test_ctrl_c_keeps_a_valid_manifest_and_no_partial_file(library, tmp_path):
     assert len(list(out.rglob("*.npz"))) == len(done)
     assert not _no_temporaries(out)
     assert "interrupted" in (out / "summary.md").read_text()
+
+
+def test_a_starting_worker_ignores_ctrl_c():
+    """Ctrl-C reaches every process of the group, also a worker still importing: it must
+    not die of it (the driver alone decides, and stops its workers)."""
+    import multiprocessing
+
+    from cclik_drake.batch.pool import _start, _stop
+
+    worker = _start(multiprocessing.get_context("spawn"))
+    deadline = time.monotonic() + 3.0  # the worker's start-up takes about a second
+    while time.monotonic() < deadline and worker.process.is_alive():
+        os.kill(worker.process.pid, signal.SIGINT)
+        time.sleep(0.02)
+    assert worker.process.is_alive(), f"worker died, exit code {worker.process.exitcode}"
+    _stop(worker, force=False)  # a None job: the worker returns normally
+    assert worker.process.exitcode == 0
