@@ -188,10 +188,13 @@ def test_ctrl_c_keeps_a_valid_manifest_and_no_partial_file(library, tmp_path):
     # under a second), so that the interrupt lands mid-batch.
     for k in range(20):
         (library / "cmu" / f"copy{k}.bvh").symlink_to(library / BVH)
+    # As from a terminal: SIGINT at its default (a test run in the background of a
+    # non-interactive shell inherits it ignored, and so would the batch).
     process = subprocess.Popen(
         [sys.executable, "-m", "cclik_drake.cli", "batch", str(library), "--out", str(out),
          *END, "--workers", "1", "--no-progress"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline:
         if (out / "manifest.json").is_file() and _manifest(out)["counts"]["done"] >= 1:
