@@ -187,6 +187,10 @@ def joint_velocity_bounds(q: NDArray[np.float64], q_min: NDArray[np.float64],
     return lower, upper
 
 
+# The kernel's "no speed limit" (qdot_max None).
+_NO_SPEED_LIMIT = np.empty(0)
+
+
 def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[np.float64],
              q: NDArray[np.float64], q_min: NDArray[np.float64], q_max: NDArray[np.float64],
              q_nominal: NDArray[np.float64], qdot_prev: NDArray[np.float64],
@@ -209,9 +213,6 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
     if not ok:  # JᵀJ + ε I is positive definite; this guards against NaN input
         raise np.linalg.LinAlgError("JᵀJ + eps I not positive definite")
     return QpProblem(H=H, f=f, A=A, lower=lower, upper=upper)
-
-
-_NO_SPEED_LIMIT = np.empty(0)
 
 
 def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],

@@ -193,8 +193,7 @@ class RobotKinematics:
         """(nt, 3) world positions of the task descriptors [m]."""
         plant_context = self.plant_context(root_context)
         if kernels.native is not None and self._tree is not None:
-            X_WB = kernels.native.body_poses(self.robot.plant.GetPositions(plant_context),
-                                             *self._tree)[self._task_body]
+            X_WB = self._world_poses(plant_context)[self._task_body]
             return (X_WB[:, :3, :3] @ self._task_p_BF[:, :, None])[:, :, 0] + X_WB[:, :3, 3]
         return np.array([frame.CalcPoseInWorld(plant_context).translation()
                          for frame in self._task_frames]).reshape(-1, 3)
@@ -240,12 +239,7 @@ class RobotKinematics:
         plant_context = self.plant_context(root_context)
         distance, close = self._close_results(root_context, jacobian_distance, max_distance)
         if kernels.native is not None:
-            if self._tree is not None:
-                X_WB = kernels.native.body_poses(self.robot.plant.GetPositions(plant_context),
-                                                 *self._tree)
-            else:
-                X_WB = self.body_poses(plant_context)
-            return self._evaluate_native(X_WB, distance, close)
+            return self._evaluate_native(self._world_poses(plant_context), distance, close)
         X_WB = self.body_poses(plant_context)
         world, p_task = self._world_points(X_WB)
         witness = self._witness_points(X_WB, distance, close)
@@ -255,6 +249,13 @@ class RobotKinematics:
                             np.concatenate([self._task_body, witness[2]]))
         tasks = TaskKinematics(p_W=p_task, J=J[:nt].reshape(-1, self.num_positions))
         return tasks, self._pair_result(distance, witness, J[nt:], k)
+
+    def _world_poses(self, plant_context: Context) -> np.ndarray:
+        """:meth:`body_poses`, by the compiled forward kinematics when it applies."""
+        if kernels.native is not None and self._tree is not None:
+            return kernels.native.body_poses(self.robot.plant.GetPositions(plant_context),
+                                             *self._tree)
+        return self.body_poses(plant_context)
 
     def _evaluate_native(self, X_WB: np.ndarray, distance: np.ndarray, close: list[tuple]
                          ) -> tuple[TaskKinematics, PairDistances]:
@@ -273,7 +274,7 @@ class RobotKinematics:
                 self._support, self._task_body_i64, self._side_plant_body_i64,
                 self._side_X_BG, active, swapped, p_ACa, nhat, distance[active])
         return (TaskKinematics(p_W=p_task, J=J),
-                PairDistances(distance=distance, active=active.astype(int), p_WCa=p_WCa,
+                PairDistances(distance=distance, active=active, p_WCa=p_WCa,
                               p_WCb=p_WCb, nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b,
                               gradient=gradient))
 
