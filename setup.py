@@ -2,8 +2,10 @@
 kernels (all else is pyproject.toml).
 
 The C++ kernels (``cclik_drake/core/_kernels.cpp``, pybind11) make the controller step
-faster; the numpy code they mirror is the reference and the fallback. If they cannot be
-compiled (no C++ compiler), the install goes on without them and says so
+faster; the numpy code they mirror is the reference and the fallback. They link DAQP, the
+QP solver the ``daqp`` package wraps, from its C sources in ``third_party/daqp`` (MIT; the
+version the ``daqp`` requirement pins), compiled with the flags of that package's build. If
+they cannot be compiled (no C++ compiler), the install goes on without them and says so
 (``cclik_drake.core.kernels.available`` is then False).
 
 ``models/`` (every file under it) and ``diagrams/*.yaml`` stay the source; a wheel gets a
@@ -59,11 +61,21 @@ class BuildPyWithData(build_py):
                           for rel in data_files()]
 
 
+DAQP_DIR = Path("third_party", "daqp")
+# The C flags of the daqp package's own build (its setup.py), without its timing (-DPROFILING).
+DAQP_CFLAGS = ["-O3", "-fPIC", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math"]
+
+
 class OptionalBuildExt(build_ext):
-    """``build_ext`` that warns instead of failing when the kernels cannot be compiled."""
+    """``build_ext`` that compiles DAQP's C sources for the kernels (as C, with their own
+    flags), and warns instead of failing when the kernels cannot be compiled."""
 
     def build_extension(self, ext) -> None:
         try:
+            sources = sorted(str(p) for p in (ROOT / DAQP_DIR / "src").glob("*.c"))
+            ext.extra_objects = self.compiler.compile(
+                sources, output_dir=self.build_temp,
+                include_dirs=[str(ROOT / DAQP_DIR / "include")], extra_postargs=DAQP_CFLAGS)
             super().build_extension(ext)
         except Exception as error:  # no compiler, or it failed: the numpy path remains
             self.warn(f"cclik_drake: could not compile {ext.name} ({error}); the controller "
@@ -72,7 +84,7 @@ class OptionalBuildExt(build_ext):
 
 KERNELS = Pybind11Extension(
     "cclik_drake.core._kernels", ["cclik_drake/core/_kernels.cpp"], cxx_std=17,
-    extra_compile_args=["-O2"])
+    include_dirs=[str(DAQP_DIR / "include")], extra_compile_args=["-O2"])
 
 setup(cmdclass={"build_py": BuildPyWithData, "build_ext": OptionalBuildExt},
       ext_modules=[KERNELS])

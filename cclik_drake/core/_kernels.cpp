@@ -11,6 +11,13 @@
 // - body_poses: forward kinematics of a tree of 1-DOF joints (what Drake's
 //   MultibodyPlant body-poses output gives; compared with it in the tests).
 // - build_qp: the constrained_qp problem (core/constrained_qp.py: build_qp).
+// - solve_qp: DAQP (third_party/daqp, the C library the `daqp` package wraps) on a
+//   dense problem, as core/constrained_qp.py: solve_qp calls it.
+// - QpControllerStep: one whole constrained_qp controller update after Drake's
+//   signed-distance query (systems/constrained_clik.py: ConstrainedClik._update_qp, whose
+//   numpy path it mirrors): forward kinematics, task error, Jacobians and gradients, the
+//   QP, its solve (hard, then soft collision rows), the speed clip, the integration and
+//   the joint-limit clamp, in one call.
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -19,8 +26,11 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <numeric>
 #include <stdexcept>
 #include <vector>
+
+#include "api.h"  // DAQP (third_party/daqp/include)
 
 namespace py = pybind11;
 
@@ -28,10 +38,15 @@ namespace {
 
 using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using Index = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
+using i64 = std::int64_t;
+constexpr double kInf = std::numeric_limits<double>::infinity();
 
 void require(bool ok, const char* what) {
   if (!ok) throw std::invalid_argument(what);
 }
+
+std::vector<double> copy_of(const Array& x) { return {x.data(), x.data() + x.size()}; }
+std::vector<i64> copy_of(const Index& x) { return {x.data(), x.data() + x.size()}; }
 
 // out = X[0:3, :] * (v, w) for a 4x4 row-major homogeneous transform X.
 inline void transform(const double* X, const double* v, double w, double* out) {
@@ -65,188 +80,6 @@ inline void point_jacobian(const double* p, std::int64_t body, std::int64_t nv,
   }
 }
 
-// See the module comment. Shapes: X_WB (nb, 4, 4); local (2 nv + nt, 4) joint axes (w = 0),
-// axis points and descriptor points (w = 1) in their bodies; local_body (2 nv + nt,);
-// prismatic (nv,); support (nb, nv); task_body (nt,); side_body (2 np,) and side_X_BG
-// (2 np, 4, 4) per pair side (rows 0..np-1 side A, np..2np-1 side B); per close pair i:
-// active[i] (pair index), swapped[i] (Drake's A is the model's B), p_ACa[i] (Drake's
-// witness point on its geometry A, in that geometry's frame), nhat[i] (Drake's normal,
-// B to A) and distance[i].
-py::tuple world_kinematics(const Array& X_WB, const Array& local, const Index& local_body,
-                           const Index& prismatic, const Array& support,
-                           const Index& task_body, const Index& side_body,
-                           const Array& side_X_BG, const Index& active, const Index& swapped,
-                           const Array& p_ACa, const Array& nhat, const Array& distance) {
-  const std::int64_t nb = X_WB.shape(0);
-  const std::int64_t nv = prismatic.shape(0);
-  const std::int64_t nt = task_body.shape(0);
-  const std::int64_t num_sides = side_body.shape(0);
-  const std::int64_t num_pairs = num_sides / 2;
-  const std::int64_t k = active.shape(0);
-  require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4, "X_WB: (nb, 4, 4)");
-  require(local.ndim() == 2 && local.shape(0) == 2 * nv + nt && local.shape(1) == 4,
-          "local: (2 nv + nt, 4)");
-  require(local_body.shape(0) == 2 * nv + nt, "local_body: (2 nv + nt,)");
-  require(support.ndim() == 2 && support.shape(0) == nb && support.shape(1) == nv,
-          "support: (nb, nv)");
-  require(side_X_BG.ndim() == 3 && side_X_BG.shape(0) == num_sides, "side_X_BG: (2 np, 4, 4)");
-  require(swapped.shape(0) == k && distance.shape(0) == k, "swapped, distance: (k,)");
-  require(p_ACa.ndim() == 2 && p_ACa.shape(0) == k && p_ACa.shape(1) == 3, "p_ACa: (k, 3)");
-  require(nhat.ndim() == 2 && nhat.shape(0) == k && nhat.shape(1) == 3, "nhat: (k, 3)");
-  const double* X = X_WB.data();
-  const double* L = local.data();
-  const std::int64_t* lb = local_body.data();
-  for (std::int64_t r = 0; r < 2 * nv + nt; ++r) {
-    require(lb[r] >= 0 && lb[r] < nb, "local_body: body index out of range");
-  }
-  for (std::int64_t t = 0; t < nt; ++t) {
-    require(task_body.data()[t] >= 0 && task_body.data()[t] < nb, "task_body: out of range");
-  }
-  for (std::int64_t i = 0; i < k; ++i) {
-    require(active.data()[i] >= 0 && active.data()[i] < num_pairs, "active: out of range");
-  }
-  for (std::int64_t s = 0; s < num_sides; ++s) {
-    require(side_body.data()[s] >= 0 && side_body.data()[s] < nb, "side_body: out of range");
-  }
-  // World joint axes a (nv, 3), axis points o (nv, 3) and descriptor positions.
-  std::vector<double> a(3 * nv), o(3 * nv);
-  Array p_task({nt, std::int64_t{3}});
-  double* pt = p_task.mutable_data();
-  for (std::int64_t j = 0; j < nv; ++j) {
-    transform(X + 16 * lb[j], L + 4 * j, L[4 * j + 3], &a[3 * j]);
-    transform(X + 16 * lb[nv + j], L + 4 * (nv + j), L[4 * (nv + j) + 3], &o[3 * j]);
-  }
-  for (std::int64_t t = 0; t < nt; ++t) {
-    const std::int64_t r = 2 * nv + t;
-    transform(X + 16 * lb[r], L + 4 * r, L[4 * r + 3], pt + 3 * t);
-  }
-  const std::int64_t* prism = prismatic.data();
-  const double* sup = support.data();
-  Array J_task({3 * nt, nv});
-  double* Jt = J_task.mutable_data();
-  for (std::int64_t t = 0; t < nt; ++t) {
-    point_jacobian(pt + 3 * t, task_body.data()[t], nv, a.data(), o.data(), prism, sup,
-                   Jt + 3 * nv * t);
-  }
-  // Witness points in the model's (A, B) order, their Jacobians and the gradients.
-  Array p_WCa({k, std::int64_t{3}}), p_WCb({k, std::int64_t{3}}), n_BA({k, std::int64_t{3}});
-  Array J_a({k, std::int64_t{3}, nv}), J_b({k, std::int64_t{3}, nv}), gradient({k, nv});
-  double* pa = p_WCa.mutable_data();
-  double* pb = p_WCb.mutable_data();
-  double* nm = n_BA.mutable_data();
-  double* Ja = J_a.mutable_data();
-  double* Jb = J_b.mutable_data();
-  double* g = gradient.mutable_data();
-  const std::int64_t* sb = side_body.data();
-  const double* XBG = side_X_BG.data();
-  for (std::int64_t i = 0; i < k; ++i) {
-    const std::int64_t pair = active.data()[i];
-    const bool swap = swapped.data()[i] != 0;
-    const std::int64_t drake_a = pair + (swap ? num_pairs : 0);  // side row of Drake's A
-    double p_B[3], p_drake_a[3], p_drake_b[3];
-    transform(XBG + 16 * drake_a, p_ACa.data() + 3 * i, 1.0, p_B);
-    transform(X + 16 * sb[drake_a], p_B, 1.0, p_drake_a);
-    const double* n = nhat.data() + 3 * i;
-    const double d = distance.data()[i];
-    for (int c = 0; c < 3; ++c) p_drake_b[c] = p_drake_a[c] - d * n[c];
-    const double sign = swap ? -1.0 : 1.0;
-    for (int c = 0; c < 3; ++c) {
-      pa[3 * i + c] = swap ? p_drake_b[c] : p_drake_a[c];
-      pb[3 * i + c] = swap ? p_drake_a[c] : p_drake_b[c];
-      nm[3 * i + c] = sign * n[c];
-    }
-    double* Jai = Ja + 3 * nv * i;
-    double* Jbi = Jb + 3 * nv * i;
-    point_jacobian(pa + 3 * i, sb[pair], nv, a.data(), o.data(), prism, sup, Jai);
-    point_jacobian(pb + 3 * i, sb[pair + num_pairs], nv, a.data(), o.data(), prism, sup, Jbi);
-    for (std::int64_t j = 0; j < nv; ++j) {
-      g[nv * i + j] = nm[3 * i] * (Jai[j] - Jbi[j]) +
-                      nm[3 * i + 1] * (Jai[nv + j] - Jbi[nv + j]) +
-                      nm[3 * i + 2] * (Jai[2 * nv + j] - Jbi[2 * nv + j]);
-    }
-  }
-  return py::make_tuple(p_task, J_task, p_WCa, p_WCb, n_BA, J_a, J_b, gradient);
-}
-
-// Forward kinematics of a tree of welded, revolute and prismatic joints: the world pose
-// X_WB (nb, 4, 4) of every body. order (nb - 1,): child bodies, parents before children;
-// for body b: parent[b], X_PF[b] (the joint frame F on the parent, in the parent's frame),
-// X_MC[b] (the child's frame in the joint's child frame M), kind[b] (0 weld, with the weld
-// folded into X_PF; 1 revolute; 2 prismatic), q_index[b] and axis[b] (unit, in F).
-// X_WB[world] = I; X_WB[b] = X_WB[parent] X_PF X_FM(q) X_MC.
-Array body_poses(const Array& q, const Index& order, const Index& parent, const Array& X_PF,
-                 const Array& X_MC, const Index& kind, const Index& q_index,
-                 const Array& axis) {
-  const std::int64_t nb = parent.shape(0);
-  require(X_PF.ndim() == 3 && X_PF.shape(0) == nb && X_MC.ndim() == 3 && X_MC.shape(0) == nb,
-          "X_PF, X_MC: (nb, 4, 4)");
-  require(kind.shape(0) == nb && q_index.shape(0) == nb && axis.ndim() == 2 &&
-              axis.shape(0) == nb, "kind, q_index, axis: per body");
-  const std::int64_t nq = q.shape(0);
-  Array out({nb, std::int64_t{4}, std::int64_t{4}});
-  double* X = out.mutable_data();
-  std::fill(X, X + 16 * nb, 0.0);
-  for (std::int64_t b = 0; b < nb; ++b) {
-    for (int i = 0; i < 4; ++i) X[16 * b + 5 * i] = 1.0;
-  }
-  const double* qd = q.data();
-  for (std::int64_t r = 0; r < order.shape(0); ++r) {
-    const std::int64_t b = order.data()[r];
-    const std::int64_t p = parent.data()[b];
-    require(b >= 0 && b < nb && p >= 0 && p < nb, "body_poses: body index out of range");
-    double M[16];  // X_FM X_MC
-    const double* C = X_MC.data() + 16 * b;
-    const std::int64_t k = kind.data()[b];
-    if (k == 0) {
-      std::copy(C, C + 16, M);
-    } else {
-      const std::int64_t iq = q_index.data()[b];
-      require(iq >= 0 && iq < nq, "body_poses: q_index out of range");
-      const double* a = axis.data() + 3 * b;
-      double F[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
-      if (k == 1) {  // rotation by q about a (Rodrigues)
-        const double c = std::cos(qd[iq]), s = std::sin(qd[iq]), t = 1.0 - c;
-        F[0] = c + t * a[0] * a[0];
-        F[1] = t * a[0] * a[1] - s * a[2];
-        F[2] = t * a[0] * a[2] + s * a[1];
-        F[4] = t * a[0] * a[1] + s * a[2];
-        F[5] = c + t * a[1] * a[1];
-        F[6] = t * a[1] * a[2] - s * a[0];
-        F[8] = t * a[0] * a[2] - s * a[1];
-        F[9] = t * a[1] * a[2] + s * a[0];
-        F[10] = c + t * a[2] * a[2];
-      } else {  // translation by q along a
-        F[3] = qd[iq] * a[0];
-        F[7] = qd[iq] * a[1];
-        F[11] = qd[iq] * a[2];
-      }
-      for (int i = 0; i < 4; ++i) {
-        for (int j = 0; j < 4; ++j) {
-          M[4 * i + j] = F[4 * i] * C[j] + F[4 * i + 1] * C[4 + j] + F[4 * i + 2] * C[8 + j] +
-                         F[4 * i + 3] * C[12 + j];
-        }
-      }
-    }
-    const double* P = X + 16 * p;
-    const double* PF = X_PF.data() + 16 * b;
-    double T[16];  // X_WP X_PF
-    for (int i = 0; i < 4; ++i) {
-      for (int j = 0; j < 4; ++j) {
-        T[4 * i + j] = P[4 * i] * PF[j] + P[4 * i + 1] * PF[4 + j] + P[4 * i + 2] * PF[8 + j] +
-                       P[4 * i + 3] * PF[12 + j];
-      }
-    }
-    double* B = X + 16 * b;
-    for (int i = 0; i < 4; ++i) {
-      for (int j = 0; j < 4; ++j) {
-        B[4 * i + j] = T[4 * i] * M[j] + T[4 * i + 1] * M[4 + j] + T[4 * i + 2] * M[8 + j] +
-                       T[4 * i + 3] * M[12 + j];
-      }
-    }
-  }
-  return out;
-}
-
 // Cholesky factor (lower, in place, row-major n x n); false if not positive definite.
 bool cholesky(std::vector<double>& A, std::int64_t n) {
   for (std::int64_t j = 0; j < n; ++j) {
@@ -264,6 +97,409 @@ bool cholesky(std::vector<double>& A, std::int64_t n) {
   return true;
 }
 
+// ---- forward kinematics ------------------------------------------------------------------
+
+// The joint tree of body_poses (see there), as flat row-major arrays.
+struct JointTree {
+  i64 nb = 0;
+  const i64* order = nullptr;
+  i64 num_order = 0;
+  const i64* parent = nullptr;
+  const double* X_PF = nullptr;
+  const double* X_MC = nullptr;
+  const i64* kind = nullptr;
+  const i64* q_index = nullptr;
+  const double* axis = nullptr;
+};
+
+// Checks every index of `tree` once (for num_q positions).
+void check_tree(const JointTree& tree, i64 num_q) {
+  for (i64 r = 0; r < tree.num_order; ++r) {
+    const i64 b = tree.order[r];
+    require(b >= 0 && b < tree.nb, "body_poses: body index out of range");
+    const i64 p = tree.parent[b];
+    require(p >= 0 && p < tree.nb, "body_poses: body index out of range");
+    if (tree.kind[b] != 0) {
+      require(tree.q_index[b] >= 0 && tree.q_index[b] < num_q,
+              "body_poses: q_index out of range");
+    }
+  }
+}
+
+// X (16 nb) = the world pose of every body at q (indices checked by check_tree).
+void forward_kinematics(const JointTree& tree, const double* qd, double* X) {
+  std::fill(X, X + 16 * tree.nb, 0.0);
+  for (i64 b = 0; b < tree.nb; ++b) {
+    for (int i = 0; i < 4; ++i) X[16 * b + 5 * i] = 1.0;
+  }
+  for (i64 r = 0; r < tree.num_order; ++r) {
+    const i64 b = tree.order[r];
+    const i64 p = tree.parent[b];
+    double M[16];  // X_FM X_MC
+    const double* C = tree.X_MC + 16 * b;
+    const i64 k = tree.kind[b];
+    if (k == 0) {
+      std::copy(C, C + 16, M);
+    } else {
+      const double qb = qd[tree.q_index[b]];
+      const double* a = tree.axis + 3 * b;
+      double F[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+      if (k == 1) {  // rotation by q about a (Rodrigues)
+        const double c = std::cos(qb), s = std::sin(qb), t = 1.0 - c;
+        F[0] = c + t * a[0] * a[0];
+        F[1] = t * a[0] * a[1] - s * a[2];
+        F[2] = t * a[0] * a[2] + s * a[1];
+        F[4] = t * a[0] * a[1] + s * a[2];
+        F[5] = c + t * a[1] * a[1];
+        F[6] = t * a[1] * a[2] - s * a[0];
+        F[8] = t * a[0] * a[2] - s * a[1];
+        F[9] = t * a[1] * a[2] + s * a[0];
+        F[10] = c + t * a[2] * a[2];
+      } else {  // translation by q along a
+        F[3] = qb * a[0];
+        F[7] = qb * a[1];
+        F[11] = qb * a[2];
+      }
+      for (int i = 0; i < 4; ++i) {
+        for (int j = 0; j < 4; ++j) {
+          M[4 * i + j] = F[4 * i] * C[j] + F[4 * i + 1] * C[4 + j] + F[4 * i + 2] * C[8 + j] +
+                         F[4 * i + 3] * C[12 + j];
+        }
+      }
+    }
+    const double* P = X + 16 * p;
+    const double* PF = tree.X_PF + 16 * b;
+    double T[16];  // X_WP X_PF
+    for (int i = 0; i < 4; ++i) {
+      for (int j = 0; j < 4; ++j) {
+        T[4 * i + j] = P[4 * i] * PF[j] + P[4 * i + 1] * PF[4 + j] + P[4 * i + 2] * PF[8 + j] +
+                       P[4 * i + 3] * PF[12 + j];
+      }
+    }
+    double* B = X + 16 * b;
+    for (int i = 0; i < 4; ++i) {
+      for (int j = 0; j < 4; ++j) {
+        B[4 * i + j] = T[4 * i] * M[j] + T[4 * i + 1] * M[4 + j] + T[4 * i + 2] * M[8 + j] +
+                       T[4 * i + 3] * M[12 + j];
+      }
+    }
+  }
+}
+
+JointTree tree_view(const Index& order, const Index& parent, const Array& X_PF,
+                    const Array& X_MC, const Index& kind, const Index& q_index,
+                    const Array& axis) {
+  const i64 nb = parent.shape(0);
+  require(X_PF.ndim() == 3 && X_PF.shape(0) == nb && X_MC.ndim() == 3 && X_MC.shape(0) == nb,
+          "X_PF, X_MC: (nb, 4, 4)");
+  require(kind.shape(0) == nb && q_index.shape(0) == nb && axis.ndim() == 2 &&
+              axis.shape(0) == nb, "kind, q_index, axis: per body");
+  return {nb, order.data(), order.shape(0), parent.data(), X_PF.data(), X_MC.data(),
+          kind.data(), q_index.data(), axis.data()};
+}
+
+// Forward kinematics of a tree of welded, revolute and prismatic joints: the world pose
+// X_WB (nb, 4, 4) of every body. order (nb - 1,): child bodies, parents before children;
+// for body b: parent[b], X_PF[b] (the joint frame F on the parent, in the parent's frame),
+// X_MC[b] (the child's frame in the joint's child frame M), kind[b] (0 weld, with the weld
+// folded into X_PF; 1 revolute; 2 prismatic), q_index[b] and axis[b] (unit, in F).
+// X_WB[world] = I; X_WB[b] = X_WB[parent] X_PF X_FM(q) X_MC.
+Array body_poses(const Array& q, const Index& order, const Index& parent, const Array& X_PF,
+                 const Array& X_MC, const Index& kind, const Index& q_index,
+                 const Array& axis) {
+  const JointTree tree = tree_view(order, parent, X_PF, X_MC, kind, q_index, axis);
+  check_tree(tree, q.shape(0));
+  Array out({tree.nb, i64{4}, i64{4}});
+  forward_kinematics(tree, q.data(), out.mutable_data());
+  return out;
+}
+
+// ---- world kinematics --------------------------------------------------------------------
+
+// The joint-axis tables of world_kinematics (see there).
+struct AxisTables {
+  i64 nb = 0, nv = 0, nt = 0, num_pairs = 0;
+  const double* local = nullptr;
+  const i64* local_body = nullptr;
+  const i64* prismatic = nullptr;
+  const double* support = nullptr;
+  const i64* task_body = nullptr;
+  const i64* side_body = nullptr;
+  const double* side_X_BG = nullptr;
+};
+
+AxisTables axis_view(i64 nb, const Array& local, const Index& local_body,
+                     const Index& prismatic, const Array& support, const Index& task_body,
+                     const Index& side_body, const Array& side_X_BG) {
+  AxisTables t;
+  t.nb = nb;
+  t.nv = prismatic.shape(0);
+  t.nt = task_body.shape(0);
+  const i64 num_sides = side_body.shape(0);
+  t.num_pairs = num_sides / 2;
+  const i64 nv = t.nv, nt = t.nt;
+  require(local.ndim() == 2 && local.shape(0) == 2 * nv + nt && local.shape(1) == 4,
+          "local: (2 nv + nt, 4)");
+  require(local_body.shape(0) == 2 * nv + nt, "local_body: (2 nv + nt,)");
+  require(support.ndim() == 2 && support.shape(0) == nb && support.shape(1) == nv,
+          "support: (nb, nv)");
+  require(side_X_BG.ndim() == 3 && side_X_BG.shape(0) == num_sides, "side_X_BG: (2 np, 4, 4)");
+  for (i64 r = 0; r < 2 * nv + nt; ++r) {
+    require(local_body.data()[r] >= 0 && local_body.data()[r] < nb,
+            "local_body: body index out of range");
+  }
+  for (i64 i = 0; i < nt; ++i) {
+    require(task_body.data()[i] >= 0 && task_body.data()[i] < nb, "task_body: out of range");
+  }
+  for (i64 s = 0; s < num_sides; ++s) {
+    require(side_body.data()[s] >= 0 && side_body.data()[s] < nb, "side_body: out of range");
+  }
+  t.local = local.data();
+  t.local_body = local_body.data();
+  t.prismatic = prismatic.data();
+  t.support = support.data();
+  t.task_body = task_body.data();
+  t.side_body = side_body.data();
+  t.side_X_BG = side_X_BG.data();
+  return t;
+}
+
+// Outputs of world_kinematics_into, sized by it.
+struct WorldKinematics {
+  std::vector<double> a, o;                  // (nv, 3) world joint axes and axis points
+  std::vector<double> p_task, J_task;        // (nt, 3), (3 nt, nv)
+  std::vector<double> p_WCa, p_WCb, n_BA;    // (k, 3) each
+  std::vector<double> J_a, J_b, gradient;    // (k, 3, nv) twice, (k, nv)
+};
+
+// The arithmetic of world_kinematics (pair indices checked by the caller).
+void world_kinematics_into(const AxisTables& T, const double* X, i64 k, const i64* active,
+                           const i64* swapped, const double* p_ACa, const double* nhat,
+                           const double* distance, WorldKinematics& out) {
+  const i64 nv = T.nv, nt = T.nt, num_pairs = T.num_pairs;
+  const double* L = T.local;
+  const i64* lb = T.local_body;
+  out.a.resize(3 * nv);
+  out.o.resize(3 * nv);
+  out.p_task.resize(3 * nt);
+  out.J_task.resize(3 * nt * nv);
+  for (i64 j = 0; j < nv; ++j) {
+    transform(X + 16 * lb[j], L + 4 * j, L[4 * j + 3], &out.a[3 * j]);
+    transform(X + 16 * lb[nv + j], L + 4 * (nv + j), L[4 * (nv + j) + 3], &out.o[3 * j]);
+  }
+  for (i64 t = 0; t < nt; ++t) {
+    const i64 r = 2 * nv + t;
+    transform(X + 16 * lb[r], L + 4 * r, L[4 * r + 3], &out.p_task[3 * t]);
+  }
+  const double* a = out.a.data();
+  const double* o = out.o.data();
+  for (i64 t = 0; t < nt; ++t) {
+    point_jacobian(&out.p_task[3 * t], T.task_body[t], nv, a, o, T.prismatic, T.support,
+                   &out.J_task[3 * nv * t]);
+  }
+  out.p_WCa.resize(3 * k);
+  out.p_WCb.resize(3 * k);
+  out.n_BA.resize(3 * k);
+  out.J_a.resize(3 * nv * k);
+  out.J_b.resize(3 * nv * k);
+  out.gradient.resize(nv * k);
+  double* pa = out.p_WCa.data();
+  double* pb = out.p_WCb.data();
+  double* nm = out.n_BA.data();
+  double* g = out.gradient.data();
+  const i64* sb = T.side_body;
+  for (i64 i = 0; i < k; ++i) {
+    const i64 pair = active[i];
+    const bool swap = swapped[i] != 0;
+    const i64 drake_a = pair + (swap ? num_pairs : 0);  // side row of Drake's A
+    double p_B[3], p_drake_a[3], p_drake_b[3];
+    transform(T.side_X_BG + 16 * drake_a, p_ACa + 3 * i, 1.0, p_B);
+    transform(X + 16 * sb[drake_a], p_B, 1.0, p_drake_a);
+    const double* n = nhat + 3 * i;
+    const double d = distance[i];
+    for (int c = 0; c < 3; ++c) p_drake_b[c] = p_drake_a[c] - d * n[c];
+    const double sign = swap ? -1.0 : 1.0;
+    for (int c = 0; c < 3; ++c) {
+      pa[3 * i + c] = swap ? p_drake_b[c] : p_drake_a[c];
+      pb[3 * i + c] = swap ? p_drake_a[c] : p_drake_b[c];
+      nm[3 * i + c] = sign * n[c];
+    }
+    double* Jai = &out.J_a[3 * nv * i];
+    double* Jbi = &out.J_b[3 * nv * i];
+    point_jacobian(pa + 3 * i, sb[pair], nv, a, o, T.prismatic, T.support, Jai);
+    point_jacobian(pb + 3 * i, sb[pair + num_pairs], nv, a, o, T.prismatic, T.support, Jbi);
+    for (i64 j = 0; j < nv; ++j) {
+      g[nv * i + j] = nm[3 * i] * (Jai[j] - Jbi[j]) +
+                      nm[3 * i + 1] * (Jai[nv + j] - Jbi[nv + j]) +
+                      nm[3 * i + 2] * (Jai[2 * nv + j] - Jbi[2 * nv + j]);
+    }
+  }
+}
+
+Array to_array(const std::vector<double>& x, std::vector<py::ssize_t> shape) {
+  Array out(shape);
+  std::copy(x.begin(), x.end(), out.mutable_data());
+  return out;
+}
+
+// See the module comment. Shapes: X_WB (nb, 4, 4); local (2 nv + nt, 4) joint axes (w = 0),
+// axis points and descriptor points (w = 1) in their bodies; local_body (2 nv + nt,);
+// prismatic (nv,); support (nb, nv); task_body (nt,); side_body (2 np,) and side_X_BG
+// (2 np, 4, 4) per pair side (rows 0..np-1 side A, np..2np-1 side B); per close pair i:
+// active[i] (pair index), swapped[i] (Drake's A is the model's B), p_ACa[i] (Drake's
+// witness point on its geometry A, in that geometry's frame), nhat[i] (Drake's normal,
+// B to A) and distance[i].
+py::tuple world_kinematics(const Array& X_WB, const Array& local, const Index& local_body,
+                           const Index& prismatic, const Array& support,
+                           const Index& task_body, const Index& side_body,
+                           const Array& side_X_BG, const Index& active, const Index& swapped,
+                           const Array& p_ACa, const Array& nhat, const Array& distance) {
+  require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4, "X_WB: (nb, 4, 4)");
+  const AxisTables T = axis_view(X_WB.shape(0), local, local_body, prismatic, support,
+                                 task_body, side_body, side_X_BG);
+  const i64 k = active.shape(0);
+  require(swapped.shape(0) == k && distance.shape(0) == k, "swapped, distance: (k,)");
+  require(p_ACa.ndim() == 2 && p_ACa.shape(0) == k && p_ACa.shape(1) == 3, "p_ACa: (k, 3)");
+  require(nhat.ndim() == 2 && nhat.shape(0) == k && nhat.shape(1) == 3, "nhat: (k, 3)");
+  for (i64 i = 0; i < k; ++i) {
+    require(active.data()[i] >= 0 && active.data()[i] < T.num_pairs, "active: out of range");
+  }
+  WorldKinematics out;
+  world_kinematics_into(T, X_WB.data(), k, active.data(), swapped.data(), p_ACa.data(),
+                        nhat.data(), distance.data(), out);
+  const i64 nv = T.nv, nt = T.nt;
+  return py::make_tuple(to_array(out.p_task, {nt, 3}), to_array(out.J_task, {3 * nt, nv}),
+                        to_array(out.p_WCa, {k, 3}), to_array(out.p_WCb, {k, 3}),
+                        to_array(out.n_BA, {k, 3}), to_array(out.J_a, {k, 3, nv}),
+                        to_array(out.J_b, {k, 3, nv}), to_array(out.gradient, {k, nv}));
+}
+
+// ---- the constrained_qp problem -----------------------------------------------------------
+
+struct QpParameters {
+  double damping, smoothing, posture_gain, posture_weight, null_space_threshold,
+      joint_limit_rate, safety_distance, influence_distance, collision_rate,
+      collision_deceleration, dt;
+};
+
+// The problem's matrices (H n x n, f n, A k x n, lower and upper n + k), sized by build.
+struct QpMatrices {
+  std::vector<double> H, f, A, lower, upper;
+  i64 k = 0;
+  // Work space of the null-space projector.
+  std::vector<double> S, N, x, qp;
+};
+
+// The constrained_qp problem (core/constrained_qp.py: build_qp_reference); qdot_max null
+// for no speed limit. False when JᵀJ + εI is not positive definite.
+bool build_qp_into(i64 m, i64 n, const double* Jd, const double* vd, const double* q,
+                   const double* q_min, const double* q_max, const double* q_nominal,
+                   const double* qdot_prev, const double* qdot_max, i64 kp,
+                   const double* pair_distance, const double* G, const QpParameters& c,
+                   QpMatrices& out) {
+  out.H.assign(n * n, 0.0);
+  out.f.resize(n);
+  double* H = out.H.data();
+  double* f = out.f.data();
+  // H = JᵀJ, f = -(Jᵀ v + μ q̇_prev).
+  for (i64 r = 0; r < m; ++r) {
+    const double* row = Jd + n * r;
+    for (i64 i = 0; i < n; ++i) {
+      const double ri = row[i];
+      if (ri == 0.0) continue;
+      double* Hi = H + n * i;
+      for (i64 j = i; j < n; ++j) Hi[j] += ri * row[j];
+    }
+  }
+  for (i64 i = 0; i < n; ++i) {
+    for (i64 j = 0; j < i; ++j) H[n * i + j] = H[n * j + i];
+  }
+  for (i64 i = 0; i < n; ++i) {
+    double s = 0.0;
+    for (i64 r = 0; r < m; ++r) s += Jd[n * r + i] * vd[r];
+    f[i] = -s - c.smoothing * qdot_prev[i];
+  }
+  bool ok = true;
+  if (c.posture_weight > 0) {
+    // N = ε (JᵀJ + ε I)^-1 (symmetric), N2 = β N N; f -= N2 k_p (q_nom - q); H += N2.
+    const double eps = c.null_space_threshold;
+    out.S.assign(H, H + n * n);
+    std::vector<double>& S = out.S;
+    for (i64 i = 0; i < n; ++i) S[n * i + i] += eps;
+    ok = cholesky(S, n);
+    if (ok) {
+      out.N.resize(n * n);  // column c of the inverse, solved L Lᵀ x = e_c
+      out.x.resize(n);
+      std::vector<double>& N = out.N;
+      std::vector<double>& x = out.x;
+      for (i64 col = 0; col < n; ++col) {
+        for (i64 i = 0; i < n; ++i) {
+          double t = (i == col) ? 1.0 : 0.0;
+          for (i64 l = 0; l < i; ++l) t -= S[n * i + l] * x[l];
+          x[i] = t / S[n * i + i];
+        }
+        for (i64 i = n - 1; i >= 0; --i) {
+          double t = x[i];
+          for (i64 l = i + 1; l < n; ++l) t -= S[n * l + i] * x[l];
+          x[i] = t / S[n * i + i];
+        }
+        for (i64 i = 0; i < n; ++i) N[n * i + col] = eps * x[i];
+      }
+      out.qp.resize(n);
+      for (i64 i = 0; i < n; ++i) out.qp[i] = c.posture_gain * (q_nominal[i] - q[i]);
+      for (i64 i = 0; i < n; ++i) {
+        for (i64 j = 0; j < n; ++j) {
+          double s = 0.0;
+          for (i64 l = 0; l < n; ++l) s += N[n * i + l] * N[n * l + j];
+          s *= c.posture_weight;
+          H[n * i + j] += s;
+          f[i] -= s * out.qp[j];
+        }
+      }
+    }
+  }
+  const double reg = c.damping * c.damping + c.smoothing;
+  for (i64 i = 0; i < n; ++i) H[n * i + i] += reg;
+  const double cap = c.dt > 0 ? 1.0 / c.dt : kInf;
+  const double rate_j = std::min(c.joint_limit_rate, cap);
+  const double rate_c = std::min(c.collision_rate, cap);
+  i64 k = 0;
+  for (i64 p = 0; p < kp; ++p) k += pair_distance[p] < c.influence_distance;
+  out.k = k;
+  out.A.resize(k * n);
+  out.lower.resize(n + k);
+  out.upper.resize(n + k);
+  double* A = out.A.data();
+  double* lower = out.lower.data();
+  double* upper = out.upper.data();
+  // Joint-limit velocity damper ∩ speed limit (core/constrained_qp.py:joint_velocity_bounds).
+  for (i64 i = 0; i < n; ++i) {
+    double lo = rate_j * (q_min[i] - q[i]);
+    double hi = rate_j * (q_max[i] - q[i]);
+    if (qdot_max != nullptr) {
+      lo = std::max(lo, -qdot_max[i]);
+      hi = std::min(hi, qdot_max[i]);
+    }
+    lower[i] = lo;
+    upper[i] = std::max(hi, lo);
+  }
+  i64 row = 0;
+  for (i64 p = 0; p < kp; ++p) {
+    const double d = pair_distance[p];
+    if (!(d < c.influence_distance)) continue;
+    std::copy(G + n * p, G + n * (p + 1), A + n * row);
+    const double gap = d - c.safety_distance;
+    double bound = -rate_c * gap;
+    if (gap > 0 && std::isfinite(c.collision_deceleration)) {
+      bound = std::max(bound, -std::sqrt(2.0 * c.collision_deceleration * gap));
+    }
+    lower[n + row] = bound;
+    upper[n + row] = kInf;
+    ++row;
+  }
+  return ok;
+}
+
 // The constrained_qp problem; see core/constrained_qp.py:build_qp for the math and the
 // argument meanings. qdot_max is empty for no speed limit. Returns
 // (ok, H, f, A, lower, upper); ok is false when JᵀJ + εI is not positive definite.
@@ -275,119 +511,278 @@ py::tuple build_qp(const Array& J, const Array& v, const Array& q, const Array& 
                    double joint_limit_rate, double safety_distance, double influence_distance,
                    double collision_rate, double collision_deceleration, double dt) {
   require(J.ndim() == 2, "J: (m, n)");
-  const std::int64_t m = J.shape(0);
-  const std::int64_t n = J.shape(1);
+  const i64 m = J.shape(0);
+  const i64 n = J.shape(1);
   require(v.shape(0) == m, "v: (m,)");
   for (const Array* x : {&q, &q_min, &q_max, &q_nominal, &qdot_prev}) {
     require(x->ndim() == 1 && x->shape(0) == n, "q, q_min, q_max, q_nominal, qdot_prev: (n,)");
   }
   const bool speed_limit = qdot_max.size() > 0;
   require(!speed_limit || qdot_max.shape(0) == n, "qdot_max: (n,) or empty");
-  const std::int64_t kp = pair_distance.shape(0);
+  const i64 kp = pair_distance.shape(0);
   require(pair_gradient.size() == kp * n, "pair_gradient: (k, n)");
-  const double* Jd = J.data();
-  Array H_out({n, n});
-  Array f_out(n);
-  double* H = H_out.mutable_data();
-  double* f = f_out.mutable_data();
-  // H = JᵀJ, f = -(Jᵀ v + μ q̇_prev).
-  std::fill(H, H + n * n, 0.0);
-  for (std::int64_t r = 0; r < m; ++r) {
-    const double* row = Jd + n * r;
-    for (std::int64_t i = 0; i < n; ++i) {
-      const double ri = row[i];
-      if (ri == 0.0) continue;
-      double* Hi = H + n * i;
-      for (std::int64_t j = i; j < n; ++j) Hi[j] += ri * row[j];
-    }
-  }
-  for (std::int64_t i = 0; i < n; ++i) {
-    for (std::int64_t j = 0; j < i; ++j) H[n * i + j] = H[n * j + i];
-  }
-  const double* vd = v.data();
-  for (std::int64_t i = 0; i < n; ++i) {
-    double s = 0.0;
-    for (std::int64_t r = 0; r < m; ++r) s += Jd[n * r + i] * vd[r];
-    f[i] = -s - smoothing * qdot_prev.data()[i];
-  }
-  bool ok = true;
-  if (posture_weight > 0) {
-    // N = ε (JᵀJ + ε I)^-1 (symmetric), N2 = β N N; f -= N2 k_p (q_nom - q); H += N2.
-    const double eps = null_space_threshold;
-    std::vector<double> S(H, H + n * n);
-    for (std::int64_t i = 0; i < n; ++i) S[n * i + i] += eps;
-    ok = cholesky(S, n);
-    if (ok) {
-      std::vector<double> N(n * n);  // column c of the inverse, solved L Lᵀ x = e_c
-      std::vector<double> x(n);
-      for (std::int64_t c = 0; c < n; ++c) {
-        for (std::int64_t i = 0; i < n; ++i) {
-          double t = (i == c) ? 1.0 : 0.0;
-          for (std::int64_t l = 0; l < i; ++l) t -= S[n * i + l] * x[l];
-          x[i] = t / S[n * i + i];
-        }
-        for (std::int64_t i = n - 1; i >= 0; --i) {
-          double t = x[i];
-          for (std::int64_t l = i + 1; l < n; ++l) t -= S[n * l + i] * x[l];
-          x[i] = t / S[n * i + i];
-        }
-        for (std::int64_t i = 0; i < n; ++i) N[n * i + c] = eps * x[i];
-      }
-      std::vector<double> qp(n);
-      for (std::int64_t i = 0; i < n; ++i) {
-        qp[i] = posture_gain * (q_nominal.data()[i] - q.data()[i]);
-      }
-      for (std::int64_t i = 0; i < n; ++i) {
-        for (std::int64_t j = 0; j < n; ++j) {
-          double s = 0.0;
-          for (std::int64_t l = 0; l < n; ++l) s += N[n * i + l] * N[n * l + j];
-          s *= posture_weight;
-          H[n * i + j] += s;
-          f[i] -= s * qp[j];
-        }
-      }
-    }
-  }
-  const double reg = damping * damping + smoothing;
-  for (std::int64_t i = 0; i < n; ++i) H[n * i + i] += reg;
-  const double cap = dt > 0 ? 1.0 / dt : std::numeric_limits<double>::infinity();
-  const double rate_j = std::min(joint_limit_rate, cap);
-  const double rate_c = std::min(collision_rate, cap);
-  std::int64_t k = 0;
-  for (std::int64_t p = 0; p < kp; ++p) k += pair_distance.data()[p] < influence_distance;
-  Array A_out({k, n});
-  Array lower_out(n + k), upper_out(n + k);
-  double* A = A_out.mutable_data();
-  double* lower = lower_out.mutable_data();
-  double* upper = upper_out.mutable_data();
-  // Joint-limit velocity damper ∩ speed limit (core/constrained_qp.py:joint_velocity_bounds).
-  for (std::int64_t i = 0; i < n; ++i) {
-    double lo = rate_j * (q_min.data()[i] - q.data()[i]);
-    double hi = rate_j * (q_max.data()[i] - q.data()[i]);
-    if (speed_limit) {
-      lo = std::max(lo, -qdot_max.data()[i]);
-      hi = std::min(hi, qdot_max.data()[i]);
-    }
-    lower[i] = lo;
-    upper[i] = std::max(hi, lo);
-  }
-  const double* G = pair_gradient.data();
-  std::int64_t row = 0;
-  for (std::int64_t p = 0; p < kp; ++p) {
-    const double d = pair_distance.data()[p];
-    if (!(d < influence_distance)) continue;
-    std::copy(G + n * p, G + n * (p + 1), A + n * row);
-    const double gap = d - safety_distance;
-    double bound = -rate_c * gap;
-    if (gap > 0 && std::isfinite(collision_deceleration)) {
-      bound = std::max(bound, -std::sqrt(2.0 * collision_deceleration * gap));
-    }
-    lower[n + row] = bound;
-    upper[n + row] = std::numeric_limits<double>::infinity();
-    ++row;
-  }
-  return py::make_tuple(ok, H_out, f_out, A_out, lower_out, upper_out);
+  const QpParameters c{damping, smoothing, posture_gain, posture_weight,
+                       null_space_threshold, joint_limit_rate, safety_distance,
+                       influence_distance, collision_rate, collision_deceleration, dt};
+  QpMatrices qp;
+  const bool ok = build_qp_into(m, n, J.data(), v.data(), q.data(), q_min.data(),
+                                q_max.data(), q_nominal.data(), qdot_prev.data(),
+                                speed_limit ? qdot_max.data() : nullptr, kp,
+                                pair_distance.data(), pair_gradient.data(), c, qp);
+  const i64 k = qp.k;
+  return py::make_tuple(ok, to_array(qp.H, {n, n}), to_array(qp.f, {n}),
+                        to_array(qp.A, {k, n}), to_array(qp.lower, {n + k}),
+                        to_array(qp.upper, {n + k}));
 }
+
+// ---- DAQP ---------------------------------------------------------------------------------
+
+constexpr int kSoft = 8;  // DAQP's sense of a soft inequality (core/constrained_qp.py: _SOFT)
+
+// min ½xᵀHx + fᵀx s.t. lower ≤ (x; A x) ≤ upper, with DAQP's default settings (as the
+// `daqp` package's daqp.solve(H, f, A, upper, lower, sense) sets them); the first n
+// bounds are simple bounds on x. soft_rows: the rows of A are soft. Returns the exit flag.
+int daqp_dense(i64 n, i64 k, const double* H, const double* f, const double* A,
+               const double* upper, const double* lower, bool soft_rows, double* x,
+               std::vector<double>& lam, std::vector<int>& sense) {
+  const i64 m = n + k;
+  sense.assign(m, 0);
+  if (soft_rows) std::fill(sense.begin() + n, sense.end(), kSoft);
+  lam.resize(m);
+  DAQPProblem problem{};
+  problem.n = static_cast<int>(n);
+  problem.m = static_cast<int>(m);
+  problem.ms = static_cast<int>(n);
+  problem.H = const_cast<double*>(H);
+  problem.f = const_cast<double*>(f);
+  problem.A = k ? const_cast<double*>(A) : nullptr;
+  problem.bupper = const_cast<double*>(upper);
+  problem.blower = const_cast<double*>(lower);
+  problem.sense = sense.data();
+  problem.break_points = nullptr;
+  problem.nh = 0;
+  problem.problem_type = 0;
+  DAQPSettings settings;
+  daqp_default_settings(&settings);
+  DAQPResult result{};
+  result.x = x;
+  result.lam = lam.data();
+  daqp_quadprog(&result, &problem, &settings);
+  return result.exitflag;
+}
+
+// solve_qp(H, f, A, upper, lower, soft_rows) -> (x, exitflag): DAQP on a dense problem
+// (the first n bounds are on x, the rest on the rows of A).
+py::tuple solve_qp(const Array& H, const Array& f, const Array& A, const Array& upper,
+                   const Array& lower, bool soft_rows) {
+  const i64 n = f.shape(0);
+  require(H.ndim() == 2 && H.shape(0) == n && H.shape(1) == n, "H: (n, n)");
+  const i64 k = A.size() / std::max<i64>(n, 1);
+  require(A.size() == k * n, "A: (k, n)");
+  require(upper.shape(0) == n + k && lower.shape(0) == n + k, "upper, lower: (n + k,)");
+  Array x(n);
+  std::vector<double> lam;
+  std::vector<int> sense;
+  const int exitflag = daqp_dense(n, k, H.data(), f.data(), A.data(), upper.data(),
+                                  lower.data(), soft_rows, x.mutable_data(), lam, sense);
+  return py::make_tuple(x, exitflag);
+}
+
+// ---- the whole constrained_qp update --------------------------------------------------------
+
+// Flags of QpControllerStep::step.
+constexpr int kClamped = 1;             // q was clamped to a joint limit (beyond tolerance)
+constexpr int kFailed = 2;              // the solver failed (zero velocity commanded)
+constexpr int kNonFiniteStep = 4;       // the step was not finite (zero velocity commanded)
+constexpr int kNonFiniteReference = 8;  // some reference was not finite (held, see step)
+
+class QpControllerStep {
+ public:
+  // Tables: those of body_poses and world_kinematics; q_min, q_max, q_nominal (n,);
+  // qdot_max (n,) or empty; gains (3 nt,) per task row; the QP's parameters; the
+  // tolerance beyond which a clamp counts.
+  QpControllerStep(const Index& order, const Index& parent, const Array& X_PF,
+                   const Array& X_MC, const Index& kind, const Index& q_index,
+                   const Array& axis, const Array& local, const Index& local_body,
+                   const Index& prismatic, const Array& support, const Index& task_body,
+                   const Index& side_body, const Array& side_X_BG, const Array& q_min,
+                   const Array& q_max, const Array& q_nominal, const Array& qdot_max,
+                   const Array& gains, double damping, double smoothing, double posture_gain,
+                   double posture_weight, double null_space_threshold,
+                   double joint_limit_rate, double safety_distance,
+                   double influence_distance, double collision_rate,
+                   double collision_deceleration, double dt, double clamp_tolerance)
+      : order_(copy_of(order)), parent_(copy_of(parent)), X_PF_(copy_of(X_PF)),
+        X_MC_(copy_of(X_MC)), kind_(copy_of(kind)), q_index_(copy_of(q_index)),
+        axis_(copy_of(axis)), local_(copy_of(local)), local_body_(copy_of(local_body)),
+        prismatic_(copy_of(prismatic)), support_(copy_of(support)),
+        task_body_(copy_of(task_body)), side_body_(copy_of(side_body)),
+        side_X_BG_(copy_of(side_X_BG)), q_min_(copy_of(q_min)), q_max_(copy_of(q_max)),
+        q_nominal_(copy_of(q_nominal)), qdot_max_(copy_of(qdot_max)), gains_(copy_of(gains)),
+        params_{damping, smoothing, posture_gain, posture_weight, null_space_threshold,
+                joint_limit_rate, safety_distance, influence_distance, collision_rate,
+                collision_deceleration, dt},
+        clamp_tolerance_(clamp_tolerance) {
+    const JointTree tree = tree_view(order, parent, X_PF, X_MC, kind, q_index, axis);
+    axes_ = axis_view(tree.nb, local, local_body, prismatic, support, task_body, side_body,
+                      side_X_BG);
+    n_ = axes_.nv;
+    check_tree(tree, n_);
+    require(q_min.size() == n_ && q_max.size() == n_ && q_nominal.size() == n_,
+            "q_min, q_max, q_nominal: (n,)");
+    require(qdot_max.size() == 0 || qdot_max.size() == n_, "qdot_max: (n,) or empty");
+    require(gains.size() == 3 * axes_.nt, "gains: (3 nt,)");
+    require(dt > 0, "dt > 0");
+    // Views of the owned copies.
+    tree_ = {tree.nb, order_.data(), static_cast<i64>(order_.size()), parent_.data(),
+             X_PF_.data(), X_MC_.data(), kind_.data(), q_index_.data(), axis_.data()};
+    axes_.local = local_.data();
+    axes_.local_body = local_body_.data();
+    axes_.prismatic = prismatic_.data();
+    axes_.support = support_.data();
+    axes_.task_body = task_body_.data();
+    axes_.side_body = side_body_.data();
+    axes_.side_X_BG = side_X_BG_.data();
+    X_.resize(16 * tree.nb);
+  }
+
+  // One update: q, qdot_prev (n,); x_ref, x_dot_ref (3 nt,); the close pairs of Drake's
+  // query in any order: active (pair index), swapped, p_ACa (k, 3), nhat (k, 3), distance
+  // (k,) as RobotKinematics.evaluate reads them. Returns (q_next, qdot, error, flags):
+  // q_next = clamp(q + dt clip(q̇*)), qdot = (q_next - q) / dt, error (3 nt,) the task
+  // error (0 for a descriptor held for a non-finite reference position), flags the OR of
+  // kClamped, kFailed, kNonFiniteStep, kNonFiniteReference.
+  py::tuple step(const Array& q, const Array& qdot_prev, const Array& x_ref,
+                 const Array& x_dot_ref, const Index& active, const Index& swapped,
+                 const Array& p_ACa, const Array& nhat, const Array& distance) {
+    const i64 n = n_, nt = axes_.nt, m = 3 * nt;
+    require(q.size() == n && qdot_prev.size() == n, "q, qdot_prev: (n,)");
+    require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
+    const i64 k = active.size();
+    require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
+                nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
+    // The close pairs in pair-index order (as RobotKinematics sorts them).
+    order_k_.resize(k);
+    std::iota(order_k_.begin(), order_k_.end(), i64{0});
+    const i64* act = active.data();
+    for (i64 i = 0; i < k; ++i) {
+      require(act[i] >= 0 && act[i] < axes_.num_pairs, "active: out of range");
+    }
+    std::stable_sort(order_k_.begin(), order_k_.end(),
+                     [act](i64 x, i64 y) { return act[x] < act[y]; });
+    active_k_.resize(k);
+    swapped_k_.resize(k);
+    p_ACa_k_.resize(3 * k);
+    nhat_k_.resize(3 * k);
+    distance_k_.resize(k);
+    for (i64 i = 0; i < k; ++i) {
+      const i64 s = order_k_[i];
+      active_k_[i] = act[s];
+      swapped_k_[i] = swapped.data()[s];
+      distance_k_[i] = distance.data()[s];
+      for (int c = 0; c < 3; ++c) {
+        p_ACa_k_[3 * i + c] = p_ACa.data()[3 * s + c];
+        nhat_k_[3 * i + c] = nhat.data()[3 * s + c];
+      }
+    }
+    const double* qd = q.data();
+    forward_kinematics(tree_, qd, X_.data());
+    world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
+                          p_ACa_k_.data(), nhat_k_.data(), distance_k_.data(), kin_);
+    // Task error and command v = ẋ_r + K e; a descriptor with a non-finite reference
+    // position is held (no error, no feed-forward), one with a non-finite velocity alone
+    // loses its feed-forward.
+    int flags = 0;
+    Array error_out(m);
+    double* error = error_out.mutable_data();
+    v_.resize(m);
+    const double* xr = x_ref.data();
+    const double* xv = x_dot_ref.data();
+    for (i64 t = 0; t < nt; ++t) {
+      bool position_ok = true, velocity_ok = true;
+      for (int c = 0; c < 3; ++c) {
+        position_ok = position_ok && std::isfinite(xr[3 * t + c]);
+        velocity_ok = velocity_ok && std::isfinite(xv[3 * t + c]);
+      }
+      if (!(position_ok && velocity_ok)) flags |= kNonFiniteReference;
+      for (int c = 0; c < 3; ++c) {
+        const i64 r = 3 * t + c;
+        error[r] = position_ok ? xr[r] - kin_.p_task[r] : 0.0;
+        const double feed_forward = (position_ok && velocity_ok) ? xv[r] : 0.0;
+        v_[r] = feed_forward + gains_[r] * error[r];
+      }
+    }
+    const double* qdot_max = qdot_max_.empty() ? nullptr : qdot_max_.data();
+    const bool ok = build_qp_into(m, n, kin_.J_task.data(), v_.data(), qd, q_min_.data(),
+                                  q_max_.data(), q_nominal_.data(), qdot_prev.data(),
+                                  qdot_max, k, distance_k_.data(), kin_.gradient.data(),
+                                  params_, qp_);
+    qdot_.assign(n, 0.0);
+    if (!ok) {  // only from non-finite kinematics (JᵀJ + ε I is positive definite)
+      flags |= kFailed | kNonFiniteStep;
+    } else {
+      const i64 rows = qp_.k;
+      int exitflag = daqp_dense(n, rows, qp_.H.data(), qp_.f.data(), qp_.A.data(),
+                                qp_.upper.data(), qp_.lower.data(), false, qdot_.data(),
+                                lam_, sense_);
+      if (exitflag < 1 && rows > 0) {
+        exitflag = daqp_dense(n, rows, qp_.H.data(), qp_.f.data(), qp_.A.data(),
+                              qp_.upper.data(), qp_.lower.data(), true, qdot_.data(), lam_,
+                              sense_);
+      }
+      if (exitflag < 1) {
+        flags |= kFailed;
+        std::fill(qdot_.begin(), qdot_.end(), 0.0);
+      }
+      for (i64 i = 0; i < n; ++i) {
+        if (!std::isfinite(qdot_[i])) {
+          flags |= kNonFiniteStep;
+          std::fill(qdot_.begin(), qdot_.end(), 0.0);
+          break;
+        }
+      }
+    }
+    // Speed clip, q ← q + Δt q̇, clamp to the limits (controller_base._finish_bounded_step).
+    Array q_next_out(n), qdot_out(n);
+    double* q_next = q_next_out.mutable_data();
+    double* qdot = qdot_out.mutable_data();
+    const double dt = params_.dt;
+    bool clamped = false;
+    for (i64 i = 0; i < n; ++i) {
+      double v = qdot_[i];
+      if (qdot_max != nullptr) v = std::min(std::max(v, -qdot_max[i]), qdot_max[i]);
+      const double free = qd[i] + dt * v;
+      const double held = std::min(std::max(free, q_min_[i]), q_max_[i]);
+      const double moved = held - free;
+      clamped = clamped || moved > clamp_tolerance_ || moved < -clamp_tolerance_;
+      q_next[i] = held;
+      qdot[i] = (held - qd[i]) / dt;
+    }
+    if (clamped) flags |= kClamped;
+    return py::make_tuple(q_next_out, qdot_out, error_out, flags);
+  }
+
+ private:
+  std::vector<i64> order_, parent_;
+  std::vector<double> X_PF_, X_MC_;
+  std::vector<i64> kind_, q_index_;
+  std::vector<double> axis_, local_;
+  std::vector<i64> local_body_, prismatic_;
+  std::vector<double> support_;
+  std::vector<i64> task_body_, side_body_;
+  std::vector<double> side_X_BG_, q_min_, q_max_, q_nominal_, qdot_max_, gains_;
+  QpParameters params_;
+  double clamp_tolerance_;
+  JointTree tree_;
+  AxisTables axes_;
+  i64 n_ = 0;
+  // Per-step work space (reused).
+  std::vector<double> X_, v_, qdot_, lam_, p_ACa_k_, nhat_k_, distance_k_;
+  std::vector<i64> order_k_, active_k_, swapped_k_;
+  std::vector<int> sense_;
+  WorldKinematics kin_;
+  QpMatrices qp_;
+};
 
 }  // namespace
 
@@ -396,4 +791,17 @@ PYBIND11_MODULE(_kernels, module) {
   module.def("world_kinematics", &world_kinematics);
   module.def("build_qp", &build_qp);
   module.def("body_poses", &body_poses);
+  module.def("solve_qp", &solve_qp);
+  module.attr("CLAMPED") = kClamped;
+  module.attr("FAILED") = kFailed;
+  module.attr("NON_FINITE_STEP") = kNonFiniteStep;
+  module.attr("NON_FINITE_REFERENCE") = kNonFiniteReference;
+  py::class_<QpControllerStep>(module, "QpControllerStep")
+      .def(py::init<const Index&, const Index&, const Array&, const Array&, const Index&,
+                    const Index&, const Array&, const Array&, const Index&, const Index&,
+                    const Array&, const Index&, const Index&, const Array&, const Array&,
+                    const Array&, const Array&, const Array&, const Array&, double, double,
+                    double, double, double, double, double, double, double, double, double,
+                    double>())
+      .def("step", &QpControllerStep::step);
 }

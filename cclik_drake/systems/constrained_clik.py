@@ -14,6 +14,7 @@ from cclik_drake.controller_config import (
     DRAKE_DIFFIK,
     ConstrainedClikConfig,
 )
+from cclik_drake.core import kernels
 from cclik_drake.core.constrained_qp import QpStep, build_qp, solve_qp
 from cclik_drake.core.methods import (
     StepHistory,
@@ -23,7 +24,7 @@ from cclik_drake.core.methods import (
 )
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model
-from cclik_drake.systems.controller_base import JointPositionController
+from cclik_drake.systems.controller_base import _CLAMP_COUNT_TOLERANCE, JointPositionController
 
 __all__ = [
     "ALL_METHOD_NAMES",
@@ -217,7 +218,13 @@ class ConstrainedClik(JointPositionController):
         self.DeclareStateOutputPort("weights", self._weights_index)
         self._declare_task_outputs()  # task_error, counters
 
-        update = self._update_qp if method.qp_update else self._update
+        # The QP step as one compiled call when the kernels are built (the numpy path
+        # below, _update_qp, is its reference and the fallback).
+        self._native_step = self._make_native_step() if method.qp_update else None
+        if self._native_step is not None:
+            update = self._update_qp_native
+        else:
+            update = self._update_qp if method.qp_update else self._update
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, update)
 
     # -- accessors (the shared ones are in JointPositionController) ------------------
@@ -272,6 +279,53 @@ class ConstrainedClik(JointPositionController):
             error = np.where(np.repeat(position_ok, 3), error, 0.0)
             x_dot_ref = np.where(np.repeat(ok, 3), x_dot_ref, 0.0)
         return q, tasks, pairs, error, x_dot_ref
+
+    def _make_native_step(self):
+        """The compiled ``constrained_qp`` update (``core/_kernels.cpp``:
+        ``QpControllerStep``), or None without the kernels (or for a joint type they do
+        not cover)."""
+        tables = self._kin.native_tables()
+        if tables is None:
+            return None
+        tree, axes = tables
+        c = self._method.constrained_qp
+        no_limit = np.empty(0)
+        return kernels.native.QpControllerStep(
+            *tree, *axes, self._q_lower, self._q_upper, self._q_initial,
+            no_limit if self._qdot_max is None else self._qdot_max, self._gains,
+            c.damping, c.smoothing, c.posture_gain, c.posture_weight, c.null_space_threshold,
+            c.joint_limit_rate, c.safety_distance, c.influence_distance, c.collision_rate,
+            c.collision_deceleration, self._dt, _CLAMP_COUNT_TOLERANCE)
+
+    def _update_qp_native(self, context: Context, state: State) -> None:
+        """:meth:`_update_qp` as one compiled call after Drake's query (same results up
+        to rounding; the tests compare the two)."""
+        started = time.perf_counter()
+        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        distance, active, swapped, p_ACa, nhat, close = self._kin.close_pairs(
+            robot_context, jacobian_distance=self._jacobian_distance,
+            max_distance=self._query_distance)
+        q_next, qdot, error, flags = self._native_step.step(
+            q, context.get_discrete_state(self._qdot_index).get_value(), x_ref, x_dot_ref,
+            active, swapped, p_ACa, nhat, close)
+        if flags:
+            if flags & kernels.native.NON_FINITE_REFERENCE:
+                self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
+            if flags & kernels.native.NON_FINITE_STEP:
+                self._log.warning("constrained_qp: non-finite step at t=%.4f; commanding "
+                                  "zero joint velocity", context.get_time())
+            if flags & kernels.native.CLAMPED:
+                self._log.debug("joint clamp at t=%.4f", context.get_time())
+        counters = context.get_discrete_state(self._counters_index).get_value()
+        mutable = state.get_mutable_discrete_state
+        mutable(self._counters_index).SetFromVector(np.array((
+            counters[0] + 1.0, counters[1] + bool(flags & kernels.native.CLAMPED),
+            counters[2] + bool(flags & kernels.native.FAILED), time.perf_counter() - started)))
+        mutable(self._q_index).SetFromVector(q_next)
+        mutable(self._qdot_index).SetFromVector(qdot)
+        mutable(self._error_index).SetFromVector(error)
+        mutable(self._distance_index).SetFromVector(
+            np.minimum(distance, self._query_distance))
 
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule

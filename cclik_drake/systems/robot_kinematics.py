@@ -278,6 +278,49 @@ class RobotKinematics:
                               p_WCb=p_WCb, nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b,
                               gradient=gradient))
 
+    def native_tables(self) -> tuple[tuple, tuple] | None:
+        """The forward-kinematics and joint-axis tables of the compiled kernels
+        (``core/_kernels.cpp``: ``body_poses`` and ``world_kinematics`` arguments), or
+        None when the kernels are missing or a joint is not revolute, prismatic or welded."""
+        if kernels.native is None or self._tree is None:
+            return None
+        return self._tree, (self._local_2d, self._local_body_i64, self._prismatic_i64,
+                            self._support, self._task_body_i64, self._side_plant_body_i64,
+                            self._side_X_BG)
+
+    def close_pairs(self, root_context: Context, *, jacobian_distance: float,
+                    max_distance: float) -> tuple[np.ndarray, list, list, list, list, list]:
+        """Drake's query read once for the compiled step: ``(distance, active, swapped,
+        p_ACa, nhat_BA_W, close_distance)``.
+
+        ``distance`` (np,) is every pair's signed distance (inf beyond ``max_distance``);
+        the five lists hold, in Drake's order, each pair closer than ``jacobian_distance``:
+        its index, whether Drake's A is the model's B, Drake's raw witness point on its A
+        (in that geometry's frame), its normal (B to A) and its distance — the data
+        :meth:`evaluate` reads.
+        """
+        results = self._query_results(root_context, max_distance)
+        distance = np.full(self.num_pairs, np.inf)
+        active: list = []
+        swapped: list = []
+        p_ACa: list = []
+        nhat: list = []
+        close: list = []
+        get = self._pair_index.get
+        for result in results:
+            entry = get((result.id_A, result.id_B))
+            if entry is None:
+                continue  # a pair the robot model does not check (should not happen)
+            d = result.distance
+            distance[entry[0]] = d
+            if d < jacobian_distance:
+                active.append(entry[0])
+                swapped.append(entry[1])
+                p_ACa.append(result.p_ACa)
+                nhat.append(result.nhat_BA_W)
+                close.append(d)
+        return distance, active, swapped, p_ACa, nhat, close
+
     def all_distances(self, root_context: Context) -> np.ndarray:
         """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
         results = self._query_results(root_context, np.inf)

@@ -1,0 +1,150 @@
+"""The compiled constrained_qp update (core/_kernels.cpp: QpControllerStep) against the
+numpy update it replaces (ConstrainedClik._update_qp), through the system's ports."""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from cclik_drake.core import kernels
+from cclik_drake.core.methods import MethodConfig
+from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
+
+pytestmark = pytest.mark.skipif(not kernels.available,
+                                reason="the compiled kernels are off or missing")
+
+# Chest centre, a point the hands reach into (pairs at and inside the safety distance) [m].
+CHEST = np.array([0.04, 0.0, 0.97])
+
+
+def _controllers(monkeypatch, **config):
+    """(compiled, numpy) controllers of the same config."""
+    def make():
+        return make_constrained_clik(config=ConstrainedClikConfig(
+            method=MethodConfig(name="constrained_qp"), **config))
+    compiled = make()
+    monkeypatch.setattr(kernels, "native", None)
+    reference = make()
+    monkeypatch.undo()
+    assert compiled._native_step is not None and reference._native_step is None
+    return compiled, reference
+
+
+_DIAGRAMS: dict[int, object] = {}
+
+
+def _step(clik, q, qdot_prev, x_ref, x_dot_ref):
+    """One update through the ports of a built diagram; the controller's output values."""
+    diagram = _DIAGRAMS.get(id(clik))
+    if diagram is None:
+        builder = DiagramBuilder()
+        builder.AddSystem(clik)
+        diagram = _DIAGRAMS[id(clik)] = builder.Build()
+    simulator = Simulator(diagram)
+    context = clik.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    clik.get_reference_position_input_port().FixValue(context, x_ref)
+    clik.get_reference_velocity_input_port().FixValue(context, x_dot_ref)
+    clik.set_initial_positions(context, q)
+    context.get_mutable_discrete_state(clik._qdot_index).SetFromVector(qdot_prev)
+    simulator.AdvanceTo(0.5 * clik.period)  # the update at t = 0, only that one
+    out = {name: clik.GetOutputPort(name).Eval(context).copy()
+           for name in ("commanded_position", "commanded_velocity", "task_error",
+                        "pair_distance", "counters")}
+    assert out["counters"][0] == 1
+    return out
+
+
+def _cases(clik, rng, count):
+    """Random poses around neutral, references pulling hands into the chest (pairs close
+    and penetrating), towards joint limits and with non-finite entries."""
+    robot = clik.robot
+    n, nt = robot.plant.num_positions(), len(clik.task_names)
+    lower = np.where(np.isfinite(robot.q_lower), robot.q_lower, -1.0)
+    upper = np.where(np.isfinite(robot.q_upper), robot.q_upper, 1.0)
+    wrists = [i for i, name in enumerate(clik.task_names) if "wrist" in name]
+    for case in range(count):
+        q = np.clip(robot.q_neutral + rng.normal(size=n) * 0.4, lower, upper)
+        if case % 4 == 1:  # on a joint limit, pushed beyond it
+            j = rng.integers(n)
+            q[j] = upper[j]
+        context = clik.kinematics.robot_diagram.CreateDefaultContext()
+        clik.kinematics.set_positions(context, q)
+        x = clik.kinematics.task_positions(context)
+        x_ref = x + rng.normal(size=x.shape) * 0.05
+        if case % 2 == 0:
+            x_ref[wrists] = CHEST + rng.normal(size=(len(wrists), 3)) * 0.03
+        x_dot_ref = rng.normal(size=3 * nt) * 0.5
+        x_ref = x_ref.reshape(-1)
+        if case % 5 == 3:
+            x_ref[3 * rng.integers(nt)] = np.nan  # a descriptor held
+        if case % 5 == 4:
+            x_dot_ref[3 * rng.integers(nt) + 1] = np.inf  # a feed-forward dropped
+        yield q, rng.normal(size=n), x_ref, x_dot_ref
+
+
+@pytest.mark.parametrize("config", [
+    {}, {"num_tasks": 8}, {"joint_velocity_limit_scale": 0.0},
+    {"joint_velocity_limit_scale": 0.3, "num_tasks": 8},
+])
+def test_compiled_update_equals_the_numpy_update(monkeypatch, config):
+    compiled, reference = _controllers(monkeypatch, **config)
+    rng = np.random.default_rng(7)
+    close = clamped = 0
+    for q, qdot_prev, x_ref, x_dot_ref in _cases(compiled, rng, 16):
+        a = _step(compiled, q, qdot_prev, x_ref, x_dot_ref)
+        b = _step(reference, q, qdot_prev, x_ref, x_dot_ref)
+        # DAQP's own tolerances (primal 1e-6) leave the two builds' velocities on an
+        # active bound apart by up to ~1e-9 rad/s; everything else agrees to rounding.
+        for name, atol in (("commanded_position", 1e-11), ("commanded_velocity", 1e-8),
+                           ("task_error", 1e-12)):
+            np.testing.assert_allclose(a[name], b[name], rtol=0, atol=atol, err_msg=name)
+        np.testing.assert_array_equal(a["pair_distance"], b["pair_distance"])
+        np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
+        close += int((a["pair_distance"] < 0.06).sum())
+        clamped += int(a["counters"][1])
+    assert close > 10  # the cases do bring pairs within the influence distance
+    if config.get("joint_velocity_limit_scale", 1.0) > 0:
+        assert clamped == 0  # the QP's bounds hold the limits; nothing to clamp
+
+
+def test_non_finite_kinematics_command_zero_velocity(monkeypatch):
+    """A NaN joint position (Drake's SetPositions refuses one, so the kernel is called
+    directly) commands q̇ = 0 and reports a failed, non-finite step, as the numpy update
+    does after build_qp's LinAlgError."""
+    compiled, _ = _controllers(monkeypatch)
+    n, nt = compiled.robot.plant.num_positions(), len(compiled.task_names)
+    q = compiled.robot.q_neutral.copy()
+    q[3] = np.nan
+    empty = np.empty(0)
+    _, qdot, _, flags = compiled._native_step.step(
+        q, np.zeros(n), np.zeros(3 * nt), np.zeros(3 * nt), empty, empty, empty, empty, empty)
+    assert flags & kernels.native.FAILED and flags & kernels.native.NON_FINITE_STEP
+    np.testing.assert_array_equal(qdot[np.arange(n) != 3], 0.0)
+
+
+def test_vendored_daqp_equals_the_daqp_package():
+    """core/_kernels.cpp links DAQP from third_party/daqp; it solves as the package does,
+    hard and (for an infeasible problem) with soft rows."""
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        n, k = 14, int(rng.integers(0, 6))
+        J = rng.normal(size=(20, n))
+        H = J.T @ J + 1e-4 * np.eye(n)
+        f = rng.normal(size=n)
+        A = rng.normal(size=(k, n))
+        lower = np.concatenate([-np.full(n, 2.0), rng.uniform(-0.5, 0.5, k)])
+        upper = np.concatenate([np.full(n, 2.0), np.full(k, np.inf)])
+        if trial % 4 == 3 and k >= 2:  # two opposite rows that cannot both hold
+            A[1] = -A[0]
+            lower[n:n + 2] = 1.0
+        for soft in (False, True):
+            sense = np.zeros(n + k, dtype=np.intc)
+            sense[n:] = 8 if soft else 0
+            x, _, flag, _ = daqp.solve(H, f, A, upper, lower, sense)
+            x_native, flag_native = kernels.native.solve_qp(H, f, A, upper, lower, soft)
+            assert (flag >= 1) == (flag_native >= 1)
+            if flag >= 1:
+                np.testing.assert_allclose(x_native, x, rtol=0, atol=1e-9)
