@@ -7,7 +7,8 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-from pydrake.systems.framework import Context, Diagram, State
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, Diagram, State, ValueProducer
 
 from cclik_drake.controller_config import (
     ALL_METHOD_NAMES,
@@ -223,6 +224,14 @@ class ConstrainedClik(JointPositionController):
         self._native_step = self._make_native_step() if method.qp_update else None
         if self._native_step is not None:
             update = self._update_qp_native
+            # The compiled update writes q into this robot context itself (a scratch
+            # entry, no prerequisites), which saves the robot-context cache's Python calc.
+            self._scratch_robot_context = self.DeclareCacheEntry(
+                description="controller robot context (scratch of the compiled update)",
+                value_producer=ValueProducer(
+                    allocate=lambda: AbstractValue.Make(robot_diagram.CreateDefaultContext()),
+                    calc=lambda context, value: None),
+                prerequisites_of_calc={self.nothing_ticket()})
         else:
             update = self._update_qp if method.qp_update else self._update
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, update)
@@ -301,7 +310,15 @@ class ConstrainedClik(JointPositionController):
         """:meth:`_update_qp` as one compiled call after Drake's query (same results up
         to rounding; the tests compare the two)."""
         started = time.perf_counter()
-        q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        if self._measured_state is None:
+            q = context.get_discrete_state(self._q_index).get_value()  # read-only view
+            robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
+                context).GetMutableValueOrThrow()
+            self._kin.set_positions(robot_context, q)
+            x_ref = self._reference_position.Eval(context)
+            x_dot_ref = self._reference_velocity.Eval(context)
+        else:
+            q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
         distance, active, swapped, p_ACa, nhat, close = self._kin.close_pairs(
             robot_context, jacobian_distance=self._jacobian_distance,
             max_distance=self._query_distance)
