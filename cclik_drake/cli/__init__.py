@@ -22,8 +22,18 @@ _SUBCOMMANDS = ("view", "retarget", "demo", "scenario", "report", "bench", "batc
                 "send")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the top-level argument parser with every available subcommand."""
+def _named_subcommand(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names (its first argument that is not an option), if any."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg if arg in _SUBCOMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Return the top-level argument parser with every available subcommand, or with
+    ``only`` that one (its module alone is imported: a subcommand's parse and help do not
+    depend on the others, and importing all of them costs about a second)."""
     parser = argparse.ArgumentParser(
         prog="cclik-drake",
         description="Constrained closed-loop inverse kinematics for humanoids, in Drake.",
@@ -33,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--verbose", "-v", action="store_true", help="log more detail")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    for name in _SUBCOMMANDS:
+    for name in _SUBCOMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"cclik_drake.cli.{name}")
         except ModuleNotFoundError as exc:
@@ -46,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cclik-drake`` console script. Returns the exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_named_subcommand(argv))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

@@ -8,9 +8,17 @@ lies below it, while marker jitter and soft-tissue noise lie above. At 60-120 Hz
 conditioned. Filtering matters twice here: the CLIK feeds the reference *velocity*
 forward, and differentiation amplifies high-frequency noise.
 
-The filter runs forward and backward (:func:`scipy.signal.sosfiltfilt`, the second-order
-sections form of ``filtfilt``, numerically safer at low normalised cutoffs): no phase lag,
-squared magnitude response (effective order ``2 * order``, -6 dB at the cutoff).
+The filter runs forward and backward (what :func:`scipy.signal.sosfiltfilt` computes, the
+second-order sections form of ``filtfilt``, numerically safer at low normalised cutoffs):
+no phase lag, squared magnitude response (effective order ``2 * order``, -6 dB at the
+cutoff).
+
+The design (:func:`butterworth_sections`, as ``scipy.signal.butter(..., output="sos")``)
+and the filter (:func:`sosfiltfilt`, with scipy's odd padding and steady-state initial
+conditions) are written here in numpy rather than imported: ``import scipy.signal`` takes
+1.2-1.5 s, a third of a short ``retarget`` run. The tests compare both with scipy's to
+1e-10; the cascade's sections come in another order than scipy's (conjugate pole pairs as
+the prototype lists them), which changes only rounding.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ import numpy as np
 
 from cclik_drake.exceptions import ConfigError
 
-__all__ = ["DEFAULT_CUTOFF_HZ", "lowpass_zero_phase"]
+__all__ = ["DEFAULT_CUTOFF_HZ", "butterworth_sections", "lowpass_zero_phase", "sosfiltfilt"]
 
 DEFAULT_CUTOFF_HZ = 6.0
 """[Hz] Default cutoff, see the module docstring."""
@@ -63,12 +71,77 @@ def lowpass_zero_phase(x: np.ndarray, frame_time: float, cutoff_hz: float = DEFA
         raise ConfigError("lowpass_zero_phase got non-finite samples")
     if x.shape[0] <= 1:
         return x.copy()
-    # Imported here: scipy.signal takes ~0.7 s to import and readers never need it.
-    from scipy import signal
-
-    sos = signal.butter(int(order), cutoff_hz / nyquist, btype="low", output="sos")
+    sos = butterworth_sections(int(order), cutoff_hz / nyquist)
     # Pad over about two cutoff periods (the filter's settling time), at least scipy's own
     # default, and never more than the signal offers (N - 1), so short clips work.
     settle = math.ceil(2.0 / (cutoff_hz * frame_time))
     padlen = min(max(3 * (2 * len(sos) + 1), settle), x.shape[0] - 1)
-    return signal.sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=padlen)
+    return sosfiltfilt(sos, x, padlen)
+
+
+def butterworth_sections(order: int, cutoff: float) -> np.ndarray:
+    """Digital Butterworth low-pass of ``order`` as second-order sections (ceil(order/2),
+    6): ``[b0, b1, b2, 1, a1, a2]`` rows, the gain in the first; ``cutoff`` is the
+    normalised cutoff (1 = Nyquist). The analog prototype's poles
+    ``-exp(iπm/(2 order))``, m = 1-order, 3-order, ..., order-1, are scaled to the
+    pre-warped cutoff ``4 tan(π cutoff/2)`` and mapped by the bilinear transform
+    ``z = (4 + s)/(4 - s)``; all zeros are at z = -1 (scipy's ``butter``, its fs = 2)."""
+    warped = 4.0 * math.tan(math.pi * cutoff / 2.0)
+    m = np.arange(1 - order, order, 2)
+    p = warped * -np.exp(1j * np.pi * m / (2 * order))
+    z_p = (4.0 + p) / (4.0 - p)
+    gain = float(np.real(warped ** order / np.prod(4.0 - p)))
+    sections = []
+    upper = z_p[z_p.imag > 0]  # one of each conjugate pair
+    for pole in upper:
+        sections.append([1.0, 2.0, 1.0, 1.0, -2.0 * pole.real, abs(pole) ** 2])
+    if order % 2:
+        real_pole = float(z_p[np.argmin(np.abs(z_p.imag))].real)
+        sections.append([1.0, 1.0, 0.0, 1.0, -real_pole, 0.0])
+    sos = np.array(sections)
+    sos[0, :3] *= gain
+    return sos
+
+
+def _steady_state(sos: np.ndarray) -> np.ndarray:
+    """(sections, 2) states of each section in steady state for a unit step input
+    (``scipy.signal.sosfilt_zi``): section s sees the DC gain of those before it."""
+    zi = np.empty((len(sos), 2))
+    scale = 1.0
+    for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        # Direct form II transposed at rest with input 1 and output y = b0 + z0:
+        # z0 = b1 - a1 y + z1, z1 = b2 - a2 y.
+        y = (b0 + b1 + b2) / (1.0 + a1 + a2)
+        z1 = b2 - a2 * y
+        zi[s] = scale * (y - b0), scale * z1
+        scale *= y
+    return zi
+
+
+def _sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """The cascade along axis 0 of (N, C) ``x`` from states ``zi`` (sections, 2, C)."""
+    y = x.copy()
+    for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        z0, z1 = zi[s, 0].copy(), zi[s, 1].copy()
+        for n in range(y.shape[0]):
+            xn = y[n].copy()
+            yn = b0 * xn + z0
+            z0 = b1 * xn - a1 * yn + z1
+            z1 = b2 * xn - a2 * yn
+            y[n] = yn
+    return y
+
+
+def sosfiltfilt(sos: np.ndarray, x: np.ndarray, padlen: int) -> np.ndarray:
+    """Forward-backward filtering along axis 0 with odd padding of ``padlen`` samples and
+    steady-state initial conditions (``scipy.signal.sosfiltfilt(sos, x, axis=0,
+    padtype="odd", padlen=padlen)``); ``0 < padlen < len(x)``."""
+    shape = x.shape
+    x2 = x.reshape(shape[0], -1)
+    head = 2.0 * x2[0] - x2[padlen:0:-1]
+    tail = 2.0 * x2[-1] - x2[-2:-padlen - 2:-1]
+    ext = np.concatenate([head, x2, tail])
+    zi = _steady_state(sos)[:, :, None]
+    forward = _sosfilt(sos, ext, zi * ext[0])
+    backward = _sosfilt(sos, forward[::-1], zi * forward[-1])[::-1]
+    return backward[padlen:padlen + shape[0]].reshape(shape)

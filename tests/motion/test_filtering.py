@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.motion.filtering import lowpass_zero_phase
+from cclik_drake.motion.filtering import butterworth_sections, lowpass_zero_phase, sosfiltfilt
 
 DT = 1.0 / 120.0  # [s]
 
@@ -78,3 +78,43 @@ def test_bad_parameters(kwargs):
 def test_non_finite_samples():
     with pytest.raises(ConfigError):
         lowpass_zero_phase(np.array([0.0, np.nan, 1.0]), DT)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6])
+@pytest.mark.parametrize("cutoff", [0.02, 0.1, 0.3, 0.7])
+def test_butterworth_design_equals_scipys(order, cutoff):
+    """The sections have scipy.signal.butter's frequency response (the filter is written
+    in numpy to spare scipy.signal's import)."""
+    from scipy import signal
+
+    ours = butterworth_sections(order, cutoff)
+    assert ours.shape == ((order + 1) // 2, 6)
+    _, h_ours = signal.sosfreqz(ours, 512)
+    _, h_scipy = signal.sosfreqz(signal.butter(order, cutoff, output="sos"), 512)
+    np.testing.assert_allclose(h_ours, h_scipy, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("padlen", [1, 27, 300, 799])
+def test_sosfiltfilt_equals_scipys(padlen):
+    from scipy import signal
+
+    rng = np.random.default_rng(padlen)
+    x = np.cumsum(rng.normal(size=(800, 5, 3)), axis=0)
+    sos = butterworth_sections(4, 0.1)
+    expected = signal.sosfiltfilt(signal.butter(4, 0.1, output="sos"), x, axis=0,
+                                  padtype="odd", padlen=padlen)
+    np.testing.assert_allclose(sosfiltfilt(sos, x, padlen), expected, rtol=0,
+                               atol=1e-10 * np.abs(expected).max())
+
+
+def test_lowpass_does_not_import_scipy_signal():
+    """scipy.signal costs 1.2-1.5 s to import; filtering a clip must not pull it in."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np; from cclik_drake.motion.filtering import "
+            "lowpass_zero_phase; lowpass_zero_phase(np.ones((50, 3)), 0.01); "
+            "print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
