@@ -47,8 +47,6 @@ from typing import NamedTuple
 import daqp
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dpotrf as _dpotrf
-from scipy.linalg.lapack import dpotrs as _dpotrs
 
 from cclik_drake.core import kernels
 from cclik_drake.exceptions import ConfigError
@@ -250,10 +248,14 @@ def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
         eps = config.null_space_threshold
         shifted = H.copy()
         shifted.flat[::n + 1] += eps
-        factor, info = _dpotrf(shifted)
+        # Imported here: scipy.linalg costs ~0.5 s to import, and the compiled path never
+        # needs it.
+        from scipy.linalg.lapack import dpotrf, dpotrs
+
+        factor, info = dpotrf(shifted)
         if info != 0:  # JᵀJ + ε I is positive definite; this guards against NaN input
             raise np.linalg.LinAlgError(f"JᵀJ + eps I not positive definite (info {info})")
-        N = eps * _dpotrs(factor, _eye(n))[0]  # damped null-space projector (symmetric)
+        N = eps * dpotrs(factor, _eye(n))[0]  # damped null-space projector (symmetric)
         N2 = beta * (N @ N)
         f -= N2 @ (config.posture_gain * (q_nominal - q))
         H += N2

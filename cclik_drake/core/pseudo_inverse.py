@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.lapack import dposv as _dposv
 
 from cclik_drake.exceptions import ConfigError
 
@@ -69,7 +68,9 @@ def _spd_solve(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.flo
     are at most 24 x 24, where the Python-level wrappers would cost more than the
     arithmetic).
     """
-    _, X, info = _dposv(A, B, lower=1)
+    from scipy.linalg.lapack import dposv  # lazily: scipy.linalg costs ~0.5 s to import
+
+    _, X, info = dposv(A, B, lower=1)
     if info != 0 or not np.isfinite(X).all():
         return None
     return X

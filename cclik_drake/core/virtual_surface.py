@@ -105,8 +105,6 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
 from cclik_drake.exceptions import ConfigError
@@ -243,7 +241,9 @@ def _least_distance(G: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[n
     f = np.zeros(n + 1)
     f[n] = 1.0
     try:
-        u, _ = scipy.optimize.nnls(E, f)  # (p,)
+        from scipy.optimize import nnls  # lazily: scipy.optimize costs ~0.5 s to import
+
+        u, _ = nnls(E, f)  # (p,)
     except (RuntimeError, ValueError, np.linalg.LinAlgError):
         return None
     r = E @ u - f  # (n+1,)
@@ -299,7 +299,9 @@ def _joint_correction(
     eps = 1e-12 * max(float(np.trace(M)) / ku, 1e-300)
     try:
         R = np.linalg.cholesky(Q + eps * np.eye(ku)).T  # (ku, ku) upper
-        R_inv = scipy.linalg.solve_triangular(R, np.eye(ku))  # (ku, ku)
+        from scipy.linalg import solve_triangular  # lazily, as nnls
+
+        R_inv = solve_triangular(R, np.eye(ku))  # (ku, ku)
         constraints = np.vstack([_coupled(M, s_u) @ R_inv, R_inv])
         x = _least_distance(constraints, np.concatenate([r_u, np.zeros(ku)]))
     except np.linalg.LinAlgError:
@@ -494,7 +496,9 @@ def virtual_surface_velocity(
         y = _least_distance(np.vstack([A_y, np.eye(ks)]), np.concatenate([b_s, np.zeros(ks)]))
         if y is None:
             needy = b_s > 0.0
-            y = scipy.optimize.nnls(A_y[needy], b_s[needy])[0]
+            from scipy.optimize import nnls  # lazily, as above
+
+            y = nnls(A_y[needy], b_s[needy])[0]
         c_act[servable] = np.clip(np.sqrt(s_s) * y, 0.0, max_redirect_speed)
     x_dot_ref_mod = x_dot_ref + U @ c_act  # (m,)
     qdot = J_star @ (x_dot_ref_mod + gain_scale * gains * error)  # (n,)
