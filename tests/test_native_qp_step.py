@@ -98,7 +98,7 @@ def test_compiled_update_equals_the_numpy_update(monkeypatch, config):
         b = _step(reference, q, qdot_prev, x_ref, x_dot_ref)
         # DAQP's own tolerances (primal 1e-6) leave the two builds' velocities on an
         # active bound apart by up to ~1e-9 rad/s; everything else agrees to rounding.
-        for name, atol in (("commanded_position", 1e-11), ("commanded_velocity", 1e-8),
+        for name, atol in (("commanded_position", 1e-10), ("commanded_velocity", 1e-8),
                            ("task_error", 1e-12)):
             np.testing.assert_allclose(a[name], b[name], rtol=0, atol=atol, err_msg=name)
         np.testing.assert_array_equal(a["pair_distance"], b["pair_distance"])

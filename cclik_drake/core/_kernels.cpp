@@ -377,7 +377,7 @@ py::tuple world_kinematics(const Array& X_WB, const Array& local, const Index& l
 // ---- the constrained_qp problem -----------------------------------------------------------
 
 struct QpParameters {
-  double damping, smoothing, posture_gain, posture_weight, null_space_threshold,
+  double damping, smoothing, null_space_smoothing, posture_gain, posture_weight, null_space_threshold,
       joint_limit_rate, safety_distance, influence_distance, collision_rate,
       collision_deceleration, dt;
 };
@@ -420,8 +420,9 @@ bool build_qp_into(i64 m, i64 n, const double* Jd, const double* vd, const doubl
     f[i] = -s - c.smoothing * qdot_prev[i];
   }
   bool ok = true;
-  if (c.posture_weight > 0) {
-    // N = ε (JᵀJ + ε I)^-1 (symmetric), N2 = β N N; f -= N2 k_p (q_nom - q); H += N2.
+  if (c.posture_weight > 0 || c.null_space_smoothing > 0) {
+    // N = ε (JᵀJ + ε I)^-1 (symmetric), N2 = N N;
+    // f -= N2 (β k_p (q_nom - q) + μ_N q̇_prev); H += (β + μ_N) N2.
     const double eps = c.null_space_threshold;
     out.S.assign(H, H + n * n);
     std::vector<double>& S = out.S;
@@ -446,13 +447,16 @@ bool build_qp_into(i64 m, i64 n, const double* Jd, const double* vd, const doubl
         for (i64 i = 0; i < n; ++i) N[n * i + col] = eps * x[i];
       }
       out.qp.resize(n);
-      for (i64 i = 0; i < n; ++i) out.qp[i] = c.posture_gain * (q_nominal[i] - q[i]);
+      for (i64 i = 0; i < n; ++i) {
+        out.qp[i] = c.posture_weight * c.posture_gain * (q_nominal[i] - q[i]) +
+                    c.null_space_smoothing * qdot_prev[i];
+      }
+      const double weight = c.posture_weight + c.null_space_smoothing;
       for (i64 i = 0; i < n; ++i) {
         for (i64 j = 0; j < n; ++j) {
           double s = 0.0;
           for (i64 l = 0; l < n; ++l) s += N[n * i + l] * N[n * l + j];
-          s *= c.posture_weight;
-          H[n * i + j] += s;
+          H[n * i + j] += weight * s;
           f[i] -= s * out.qp[j];
         }
       }
@@ -507,7 +511,8 @@ py::tuple build_qp(const Array& J, const Array& v, const Array& q, const Array& 
                    const Array& q_max, const Array& q_nominal, const Array& qdot_prev,
                    const Array& qdot_max, const Array& pair_distance,
                    const Array& pair_gradient, double damping, double smoothing,
-                   double posture_gain, double posture_weight, double null_space_threshold,
+                   double null_space_smoothing, double posture_gain, double posture_weight,
+                   double null_space_threshold,
                    double joint_limit_rate, double safety_distance, double influence_distance,
                    double collision_rate, double collision_deceleration, double dt) {
   require(J.ndim() == 2, "J: (m, n)");
@@ -521,7 +526,7 @@ py::tuple build_qp(const Array& J, const Array& v, const Array& q, const Array& 
   require(!speed_limit || qdot_max.shape(0) == n, "qdot_max: (n,) or empty");
   const i64 kp = pair_distance.shape(0);
   require(pair_gradient.size() == kp * n, "pair_gradient: (k, n)");
-  const QpParameters c{damping, smoothing, posture_gain, posture_weight,
+  const QpParameters c{damping, smoothing, null_space_smoothing, posture_gain, posture_weight,
                        null_space_threshold, joint_limit_rate, safety_distance,
                        influence_distance, collision_rate, collision_deceleration, dt};
   QpMatrices qp;
@@ -607,8 +612,9 @@ class QpControllerStep {
                    const Index& prismatic, const Array& support, const Index& task_body,
                    const Index& side_body, const Array& side_X_BG, const Array& q_min,
                    const Array& q_max, const Array& q_nominal, const Array& qdot_max,
-                   const Array& gains, double damping, double smoothing, double posture_gain,
-                   double posture_weight, double null_space_threshold,
+                   const Array& gains, double damping, double smoothing,
+                   double null_space_smoothing, double posture_gain, double posture_weight,
+                   double null_space_threshold,
                    double joint_limit_rate, double safety_distance,
                    double influence_distance, double collision_rate,
                    double collision_deceleration, double dt, double clamp_tolerance)
@@ -619,7 +625,8 @@ class QpControllerStep {
         task_body_(copy_of(task_body)), side_body_(copy_of(side_body)),
         side_X_BG_(copy_of(side_X_BG)), q_min_(copy_of(q_min)), q_max_(copy_of(q_max)),
         q_nominal_(copy_of(q_nominal)), qdot_max_(copy_of(qdot_max)), gains_(copy_of(gains)),
-        params_{damping, smoothing, posture_gain, posture_weight, null_space_threshold,
+        params_{damping, smoothing, null_space_smoothing, posture_gain, posture_weight,
+                null_space_threshold,
                 joint_limit_rate, safety_distance, influence_distance, collision_rate,
                 collision_deceleration, dt},
         clamp_tolerance_(clamp_tolerance) {
@@ -802,6 +809,6 @@ PYBIND11_MODULE(_kernels, module) {
                     const Array&, const Index&, const Index&, const Array&, const Array&,
                     const Array&, const Array&, const Array&, const Array&, double, double,
                     double, double, double, double, double, double, double, double, double,
-                    double>())
+                    double, double>())
       .def("step", &QpControllerStep::step);
 }

@@ -9,6 +9,7 @@ Beyond the paper (``docs/constrained_qp.md`` gives the derivation and every devi
     \\min_{\\dot q}\\; \\tfrac12 \\lVert J \\dot q - v \\rVert^2
       + \\tfrac12 \\lambda^2 \\lVert \\dot q \\rVert^2
       + \\tfrac12 \\mu \\lVert \\dot q - \\dot q_{prev} \\rVert^2
+      + \\tfrac12 \\mu_N \\lVert N (\\dot q - \\dot q_{prev}) \\rVert^2
       + \\tfrac12 \\beta \\lVert N (\\dot q - \\dot q_p) \\rVert^2,
     \\qquad v = \\dot x_r + K e, \\quad \\dot q_p = k_p (q_{nom} - q),
     \\quad N = \\varepsilon (J^T J + \\varepsilon I)^{-1}
@@ -94,9 +95,16 @@ class ConstrainedQpConfig:
     # bounded at singularities (the QP's speed bounds do too, so it can be small: it also
     # pulls every direction towards zero velocity, i.e. lag).
     damping: float = 0.01
-    # Weight mu of the change of joint velocity from the previous step [m²/rad²]; it
-    # smooths the output (joint acceleration) at a small cost in lag.
-    smoothing: float = 0.002
+    # Weight mu of the change of joint velocity from the previous step, in every
+    # direction [m²/rad²]: it smooths the output at a cost in lag along the tasks. 0 by
+    # default: null_space_smoothing smooths without that lag (0.002 here and 0 there is
+    # the step of the 2026-12-19 benchmark).
+    smoothing: float = 0.0
+    # Weight mu_N of the change of joint velocity in the directions the tasks leave
+    # (nearly) free: mu_N ||N (q̇ - q̇_prev)||², with the posture term's projector N
+    # [m²/rad²]. It damps the redundancy's switching (joint and collision bounds taking
+    # turns) without lagging the tracked descriptors (docs/constrained_qp.md).
+    null_space_smoothing: float = 0.002
     # Gain k_p of the posture velocity k_p (q_nom - q) [1/s]; q_nom is the controller's
     # initial (settled) pose.
     posture_gain: float = 3.0
@@ -126,7 +134,8 @@ class ConstrainedQpConfig:
 
     def validate(self) -> None:
         """Raise ConfigError naming the field when a value is out of range."""
-        for name in ("damping", "smoothing", "posture_gain", "posture_weight"):
+        for name in ("damping", "smoothing", "null_space_smoothing", "posture_gain",
+                     "posture_weight"):
             value = getattr(self, name)
             _require(_finite(value) and value >= 0, f"{name} >= 0", value)
         for name in ("joint_limit_rate", "collision_rate"):
@@ -205,7 +214,8 @@ def build_qp(config: ConstrainedQpConfig, *, J: NDArray[np.float64], v: NDArray[
     ok, H, f, A, lower, upper = kernels.native.build_qp(
         J, v, q, q_min, q_max, q_nominal, qdot_prev,
         _NO_SPEED_LIMIT if qdot_max is None else qdot_max, pair_distance, pair_gradient,
-        config.damping, config.smoothing, config.posture_gain, config.posture_weight,
+        config.damping, config.smoothing, config.null_space_smoothing, config.posture_gain,
+        config.posture_weight,
         config.null_space_threshold, config.joint_limit_rate, config.safety_distance,
         config.influence_distance, config.collision_rate, config.collision_deceleration, dt)
     if not ok:  # JᵀJ + ε I is positive definite; this guards against NaN input
@@ -244,7 +254,8 @@ def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
     f = -(J.T @ v)
     f -= mu * qdot_prev
     beta = config.posture_weight
-    if beta > 0:
+    mu_null = config.null_space_smoothing
+    if beta > 0 or mu_null > 0:
         eps = config.null_space_threshold
         shifted = H.copy()
         shifted.flat[::n + 1] += eps
@@ -256,9 +267,9 @@ def build_qp_reference(config: ConstrainedQpConfig, *, J: NDArray[np.float64],
         if info != 0:  # JᵀJ + ε I is positive definite; this guards against NaN input
             raise np.linalg.LinAlgError(f"JᵀJ + eps I not positive definite (info {info})")
         N = eps * dpotrs(factor, _eye(n))[0]  # damped null-space projector (symmetric)
-        N2 = beta * (N @ N)
-        f -= N2 @ (config.posture_gain * (q_nominal - q))
-        H += N2
+        N2 = N @ N
+        f -= N2 @ (beta * config.posture_gain * (q_nominal - q) + mu_null * qdot_prev)
+        H += (beta + mu_null) * N2
     H.flat[::n + 1] += lam2 + mu
     cap = 1.0 / dt if dt > 0 else math.inf
     lower, upper = joint_velocity_bounds(q, q_min, q_max, qdot_max,

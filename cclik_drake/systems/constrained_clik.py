@@ -302,7 +302,8 @@ class ConstrainedClik(JointPositionController):
         return kernels.native.QpControllerStep(
             *tree, *axes, self._q_lower, self._q_upper, self._q_initial,
             no_limit if self._qdot_max is None else self._qdot_max, self._gains,
-            c.damping, c.smoothing, c.posture_gain, c.posture_weight, c.null_space_threshold,
+            c.damping, c.smoothing, c.null_space_smoothing, c.posture_gain, c.posture_weight,
+            c.null_space_threshold,
             c.joint_limit_rate, c.safety_distance, c.influence_distance, c.collision_rate,
             c.collision_deceleration, self._dt, _CLAMP_COUNT_TOLERANCE)
 

@@ -100,8 +100,8 @@ def test_posture_acts_in_the_free_directions_only():
     k_p (q_nom - q) and leaves the task rows' solution (almost) alone."""
     rng = np.random.default_rng(6)
     n, m = 8, 5
-    cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, posture_weight=1.0,
-                              null_space_threshold=0.01)
+    cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, null_space_smoothing=0.0,
+                              posture_weight=1.0, null_space_threshold=0.01)
     J = rng.normal(size=(m, n))
     x = _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
                  q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
@@ -111,6 +111,31 @@ def test_posture_acts_in_the_free_directions_only():
     null = np.linalg.svd(J)[2][m:]  # (n - m, n) basis of J's null space
     target = cfg.posture_gain * (x["q_nominal"] - x["q"])
     np.testing.assert_allclose(null @ step.qdot, null @ target, atol=1e-6)
+
+
+@pytest.mark.parametrize("posture_weight", [0.0, 0.5])
+def test_null_space_smoothing_acts_in_the_free_directions_only(posture_weight):
+    """mu_N ||N (q̇ - q̇_prev)||² pulls the free directions towards the previous velocity
+    (with the posture term: towards the weighted mean of the two) and leaves the task
+    rows' solution (almost) alone, where the isotropic smoothing would lag them."""
+    rng = np.random.default_rng(8)
+    n, m = 8, 5
+    cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, null_space_smoothing=1.0,
+                              posture_weight=posture_weight, null_space_threshold=0.01)
+    J = rng.normal(size=(m, n))
+    x = _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
+                 q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
+                 pair_gradient=np.zeros((1, n)))
+    step = solve_qp(build_qp(cfg, **x))
+    np.testing.assert_allclose(J @ step.qdot, x["v"], atol=1e-3)  # tasks still met
+    null = np.linalg.svd(J)[2][m:]
+    posture = cfg.posture_gain * (x["q_nominal"] - x["q"])
+    target = (posture_weight * posture + x["qdot_prev"]) / (posture_weight + 1.0)
+    np.testing.assert_allclose(null @ step.qdot, null @ target, atol=1e-6)
+    lagging = solve_qp(build_qp(ConstrainedQpConfig(
+        damping=0.0, smoothing=1.0, null_space_smoothing=0.0, posture_weight=posture_weight,
+        null_space_threshold=0.01), **x))
+    assert np.linalg.norm(J @ lagging.qdot - x["v"]) > 0.1  # the isotropic one does lag
 
 
 def test_unconstrained_solution_is_the_regularised_least_squares():
