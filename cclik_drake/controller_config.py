@@ -1,17 +1,27 @@
 """Controller configurations, loadable from YAML without importing a LeafSystem:
-:class:`ConstrainedClikConfig` (``clik:`` of a scenario) and :class:`DrakeDiffIkConfig`
-(its ``drake_diffik`` recipe)."""
+:class:`ConstrainedClikConfig` (``clik:`` of a scenario), :class:`DrakeDiffIkConfig`
+(its ``drake_diffik`` recipe) and :class:`DrakeDiffIkMethod` (method ``drake_diffik``'s
+own config)."""
 
 # No ``from __future__ import annotations`` here: ``yaml_load_typed`` reads the field
 # types of the dataclasses below.
 
-import dataclasses
+import functools
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cclik_drake.core.methods import METHOD_NAMES, MethodConfig, method_names
+from cclik_drake.core.methods import (
+    MethodConfig,
+    MethodParams,
+    MethodSpec,
+    add_registry_listener,
+    method_config_classes,
+    register_method_config,
+    selectable_method_names,
+)
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import task_set
 
@@ -22,6 +32,8 @@ __all__ = [
     "NOMINAL_POSTURES",
     "ConstrainedClikConfig",
     "DrakeDiffIkConfig",
+    "DrakeDiffIkMethod",
+    "all_method_names",
 ]
 
 DRAKE_DIFFIK = "drake_diffik"
@@ -110,10 +122,25 @@ class DrakeDiffIkConfig:
                 "pose_speed_limit > 0 [m/s]", self.pose_speed_limit)
 
 
-#: Every valid ``clik.method.name``: the core methods (:data:`METHOD_NAMES`, run by
-#: :class:`ConstrainedClik`) and ``"drake_diffik"`` (Drake's differential IK, run by
-#: :class:`cclik_drake.systems.drake_diffik.DrakeDiffIk`).
-ALL_METHOD_NAMES: tuple[str, ...] = (*METHOD_NAMES, DRAKE_DIFFIK)
+@dataclass
+class DrakeDiffIkMethod(MethodParams):
+    """Method ``drake_diffik``'s config (YAML ``!DrakeDiffIkMethod``): the shared
+    ``clik.gains``; Drake's recipe is :attr:`ConstrainedClikConfig.drake_diffik`."""
+
+
+register_method_config(DRAKE_DIFFIK, DrakeDiffIkMethod)
+
+
+def all_method_names() -> tuple[str, ...]:
+    """Every valid ``clik.method.name``: the core methods (run by :class:`ConstrainedClik`),
+    ``"drake_diffik"`` (run by :class:`cclik_drake.systems.drake_diffik.DrakeDiffIk`) and
+    any registered since, in registration order."""
+    return selectable_method_names()
+
+
+#: The valid ``clik.method.name`` values at import: the built-in core methods and
+#: ``"drake_diffik"`` (:func:`all_method_names` also lists methods registered later).
+ALL_METHOD_NAMES: tuple[str, ...] = all_method_names()
 
 
 @dataclass
@@ -128,8 +155,10 @@ class ConstrainedClikConfig:
     task_names: list[str] = field(default_factory=list)
     # The method and its parameters (constrained_qp, the default; clik, weighting,
     # gradient_projection, virtual_surface, hybrid; or drake_diffik: Drake's differential
-    # IK, which uses method.clik.gains and the drake_diffik recipe below).
-    method: MethodConfig = field(default_factory=MethodConfig)
+    # IK, which uses method.clik.gains and the drake_diffik recipe below): by name,
+    # {name: hybrid, weighting: {rho: 1}} (MethodConfig), or the method's own config by
+    # its YAML tag, !HybridMethod {weighting: {rho: 1}} (the choices: method_config_classes).
+    method: MethodSpec = field(default_factory=MethodConfig)
     # Recipe of Drake's DifferentialInverseKinematicsSystem (method "drake_diffik" only).
     drake_diffik: DrakeDiffIkConfig = field(default_factory=DrakeDiffIkConfig)
     # Per-descriptor feedback gain overrides [1/s], descriptor name -> gain; the default
@@ -168,13 +197,21 @@ class ConstrainedClikConfig:
         for name, gain in self.task_gains.items():
             if not np.isfinite(gain) or gain < 0:
                 raise ConfigError(f"clik.task_gains[{name}] must be >= 0, got {gain}")
-        known = (*method_names(), DRAKE_DIFFIK)
-        if self.method.name not in known:
-            raise ConfigError(f"unknown method name {self.method.name!r}; expected one of "
-                              f"{', '.join(known)}")
+        if not isinstance(self.method, MethodConfig | MethodParams):
+            raise ConfigError(f"expected clik.method a method config, got "
+                              f"{type(self.method).__name__}")
+        self.method.validate()
         if self.method.name == DRAKE_DIFFIK:
-            # Its gains come from method.clik; validate the shared parameters as well.
-            dataclasses.replace(self.method, name=METHOD_NAMES[0]).validate()
             self.drake_diffik.validate()
-        else:
-            self.method.validate()
+
+
+def _refresh_method_choices() -> None:
+    """Make ``clik.method``'s YAML type the Union Drake's ``yaml_load_typed`` picks from:
+    the by-name form first (an untagged mapping), then every registered method's config
+    (chosen by its tag, the class name); run again whenever a method is registered."""
+    choices = (MethodConfig, *method_config_classes())
+    ConstrainedClikConfig.__dataclass_fields__["method"].type = functools.reduce(
+        operator.or_, choices)
+
+
+add_registry_listener(_refresh_method_choices)

@@ -227,13 +227,14 @@ def run_bare_diffik_scenario(scenario: Scenario, *, reference: ReferenceTrajecto
     from dataclasses import replace
 
     from cclik_drake.controller_config import DRAKE_DIFFIK
+    from cclik_drake.core.methods import select_method
     from cclik_drake.model import load_robot_model
     from cclik_drake.runner import _initial_pose, make_scenario_reference
     from cclik_drake.scenario import resolve_robot_model
 
     scenario.validate()
     model_path = resolve_robot_model(scenario)
-    config = replace(scenario.clik, method=replace(scenario.clik.method, name=DRAKE_DIFFIK),
+    config = replace(scenario.clik, method=select_method(scenario.clik.method, DRAKE_DIFFIK),
                      feedback_from_measured=False)
     if reference is None:
         _, robot = load_robot_model(model_path=model_path, obstacles=scenario.obstacles)

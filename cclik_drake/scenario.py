@@ -4,6 +4,7 @@
 import dataclasses
 import difflib
 import math
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,6 +13,12 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from cclik_drake.controller_config import ConstrainedClikConfig
+from cclik_drake.core.methods import (
+    MethodConfig,
+    method_params,
+    method_to_dict,
+    select_method,
+)
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.model import Obstacle, resolve_model_path
 from cclik_drake.paths import motions_dir
@@ -232,15 +239,55 @@ def load_scenario(path: str | Path, name: str | None = None, *,
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
-    """Plain-dict form of a scenario (for ``params`` in RUN.npz)."""
-    return dataclasses.asdict(scenario)
+    """Plain-dict form of a scenario (for ``params`` in RUN.npz); ``clik.method`` as
+    :func:`~cclik_drake.core.methods.method_to_dict` gives it (with its ``name``)."""
+    plain = dataclasses.asdict(scenario)
+    plain["clik"]["method"] = method_to_dict(scenario.clik.method)
+    return plain
+
+
+def _is_group(kind: object) -> bool:
+    """Whether a field of type ``kind`` is a group of settings (a dataclass, or a Union of
+    them such as ``clik.method``)."""
+    origin = typing.get_origin(kind) or kind
+    if origin in (typing.Union, types.UnionType):
+        return any(dataclasses.is_dataclass(arg) for arg in typing.get_args(kind))
+    return dataclasses.is_dataclass(origin)
+
+
+def _method_step(clik: ConstrainedClikConfig, rest: list[str], value: object, path: str
+                 ) -> bool:
+    """The ``clik.method`` part of :func:`apply_setting`: switch ``clik.method`` where the
+    setting needs it. True when the setting is done.
+
+    ``name=X`` selects the method X (:func:`select_method`: the by-name form just renames
+    while it can hold X's parameters; otherwise X's own config, keeping the shared
+    ``clik`` parameters). A field the by-name form lacks but the named method's own config
+    has (a method registered later) turns ``clik.method`` into that config first.
+    """
+    spec = clik.method
+    if rest == ["name"] and not isinstance(value, str) and not isinstance(spec, MethodConfig):
+        raise ConfigError(f"--set {path}: expected str, got {value!r}")
+    if rest == ["name"] and isinstance(value, str):
+        switched = select_method(spec, value)
+        if isinstance(spec, MethodConfig) and isinstance(switched, MethodConfig):
+            return False  # the plain field assignment (and its type check) below
+        clik.method = switched
+        return True
+    if isinstance(spec, MethodConfig) and rest[0] not in MethodConfig.__dataclass_fields__:
+        params = method_params(spec)
+        if rest[0] in type(params).__dataclass_fields__:
+            clik.method = params
+    return False
 
 
 def apply_setting(scenario: Scenario, setting: str) -> None:
     """Set one scenario field from ``"dotted.path=value"`` (the ``--set`` option).
 
     The path names nested dataclass fields, e.g. ``clik.method.weighting.rho=0.01`` or
-    ``clik.method.hybrid_critical_distance=0.015``; the value is parsed as YAML and must
+    ``clik.method.hybrid_critical_distance=0.015``; ``clik.method.name=X`` selects a
+    method (see :func:`_method_step` for how ``clik.method`` follows); the value is
+    parsed as YAML and must
     match the field's type (an integer, or a number YAML reads as text such as ``1e-7``, is
     accepted for a float field). Checked again by
     :meth:`Scenario.validate` when the scenario runs.
@@ -270,11 +317,14 @@ def apply_setting(scenario: Scenario, setting: str) -> None:
                 f"; fields of {where}: {', '.join(fields)}" if fields else ""
             raise ConfigError(f"--set {path}: {where} has no field {name!r}{hint}")
         if depth < len(parts) - 1:
+            if isinstance(obj, ConstrainedClikConfig) and name == "method" and \
+                    _method_step(obj, parts[depth + 1:], value, path):
+                return
             obj = getattr(obj, name)
             continue
         kind = fields[name].type
         origin = typing.get_origin(kind) or kind
-        if dataclasses.is_dataclass(origin):
+        if _is_group(kind):
             raise ConfigError(f"--set {path}: is a group of settings; set one of its fields")
         if origin is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)

@@ -87,7 +87,11 @@ def _find_problem(node: yaml.Node, schema: Any, where: str) -> tuple[int, str, s
         if not isinstance(node, yaml.MappingNode):
             return _line(node), field, (f"expected a mapping of {schema.__name__} fields, got "
                                         f"{_kind(node)}")
+        # The field's own type where it is a real one: Drake reads it, and a field whose
+        # choices grow at run time (``clik.method``) keeps them there.
         hints = typing.get_type_hints(schema)
+        hints.update({f.name: f.type for f in dataclasses.fields(schema)
+                      if not isinstance(f.type, str)})
         names = [f.name for f in dataclasses.fields(schema)]
         for key_node, value_node in node.value:
             key = str(key_node.value)
@@ -125,8 +129,26 @@ def _find_problem(node: yaml.Node, schema: Any, where: str) -> tuple[int, str, s
         problem = _scalar_problem(node, schema)
         return None if problem is None else (_line(node), field, problem)
     if origin in (typing.Union, types.UnionType):
-        return None  # a tagged choice: left to Drake's message
+        return _union_problem(node, typing.get_args(schema), where)
     return None
+
+
+def _union_problem(node: yaml.Node, choices: tuple, where: str
+                   ) -> tuple[int, str, str] | None:
+    """:func:`_find_problem` for a Union of dataclasses chosen by YAML tag (the class
+    name; untagged: the first), as ``yaml_load_typed`` chooses."""
+    classes = [c for c in choices if dataclasses.is_dataclass(c)]
+    if not classes or not isinstance(node, yaml.MappingNode):
+        return None  # a scalar choice: left to Drake's message
+    if node.tag.startswith("!"):
+        chosen = [c for c in classes if c.__name__ == node.tag[1:]]
+        if not chosen:
+            tags = ", ".join(f"!{c.__name__}" for c in classes[1:])
+            return _line(node), where or "(root)", (
+                f"unknown tag {node.tag}; expected one of {tags}, or no tag "
+                f"({classes[0].__name__})")
+        return _find_problem(node, chosen[0], where)
+    return _find_problem(node, classes[0], where) if classes[0] is choices[0] else None
 
 
 def _child(root: yaml.Node, name: str) -> yaml.Node | None:

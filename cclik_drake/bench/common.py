@@ -66,6 +66,8 @@ _NEAR_DISTANCE_M = 0.15
 _COST_SLICE_S = 3.0  # clip slice of every cost-study run [s]
 _COST_SLICE_START_S = 2.0
 _DPI = 100
+# controller_config.DRAKE_DIFFIK (not imported here: that module imports pydrake), the
+# baseline the bare loop and the speed targets compare with.
 _DRAKE_DIFFIK = "drake_diffik"
 
 
@@ -108,20 +110,21 @@ class BenchOptions:
 
     def validate(self) -> None:
         """Raise ConfigError for impossible options."""
-        from cclik_drake.controller_config import ALL_METHOD_NAMES
+        from cclik_drake.controller_config import all_method_names
 
+        names = all_method_names()
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.methods is None:
             self.methods = bench_methods()
-        unknown = [m for m in self.methods if m not in ALL_METHOD_NAMES]
+        unknown = [m for m in self.methods if m not in names]
         if unknown or not self.methods:
             raise ConfigError(f"unknown method(s) {unknown}; choose from "
-                              f"{', '.join(ALL_METHOD_NAMES)}")
-        unknown = [m for m in self.servo_methods if m not in BENCH_METHODS + ALL_METHOD_NAMES]
+                              f"{', '.join(names)}")
+        unknown = [m for m in self.servo_methods if m not in BENCH_METHODS + names]
         if unknown:
             raise ConfigError(f"unknown --servo-methods {unknown}; choose from "
-                              f"{', '.join(ALL_METHOD_NAMES)}")
+                              f"{', '.join(names)}")
         bad = [t for t in self.tasks if t not in BENCH_TASK_SETS]
         if bad or not self.tasks:
             raise ConfigError(f"--tasks must be among {BENCH_TASK_SETS}, got {list(self.tasks)}")
@@ -167,9 +170,9 @@ class BenchResult:
 
 def bench_methods() -> tuple[str, ...]:
     """:data:`BENCH_METHODS` that this version of the package has, in table order."""
-    from cclik_drake.controller_config import ALL_METHOD_NAMES
+    from cclik_drake.controller_config import all_method_names
 
-    return tuple(m for m in BENCH_METHODS if m in ALL_METHOD_NAMES)
+    return tuple(m for m in BENCH_METHODS if m in all_method_names())
 
 
 def default_method() -> str:

@@ -58,12 +58,13 @@ def _controller_counters(run) -> np.ndarray:
 
 
 def _scenario(job: Mapping[str, Any]):
+    from cclik_drake.core.methods import select_method
     from cclik_drake.model import Obstacle
     from cclik_drake.scenario import Scenario, apply_setting
 
     scenario = Scenario()
     scenario.motion = job["clip_path"]
-    scenario.clik.method.name = job["method"]
+    scenario.clik.method = select_method(scenario.clik.method, job["method"])
     if job.get("task_names"):
         scenario.clik.task_names = list(job["task_names"])
     else:

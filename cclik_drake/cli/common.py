@@ -9,8 +9,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from cclik_drake.controller_config import ALL_METHOD_NAMES, DRAKE_DIFFIK, ConstrainedClikConfig
-from cclik_drake.core.methods import DEFAULT_METHOD
+from cclik_drake.controller_config import DRAKE_DIFFIK, ConstrainedClikConfig, all_method_names
+from cclik_drake.core.methods import DEFAULT_METHOD, select_method
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.paths import resolve_data_path
 from cclik_drake.scenario import (
@@ -31,15 +31,17 @@ __all__ = [
 
 def add_controller_options(parser: argparse.ArgumentParser, *,
                            default_method: str = DEFAULT_METHOD,
-                           methods: Sequence[str] = ALL_METHOD_NAMES) -> None:
+                           methods: Sequence[str] | None = None) -> None:
     """Register ``--method``, ``--tasks`` and ``--rate`` (all default None: not given).
 
     Args:
         parser: The subcommand's parser.
         default_method: The method named as the default in ``--method``'s help.
-        methods: The accepted ``--method`` choices; the help explains drake_diffik
-            only when it is one of them.
+        methods: The accepted ``--method`` choices (None: every registered method,
+            :func:`all_method_names`); the help explains drake_diffik only when it is one
+            of them.
     """
+    methods = all_method_names() if methods is None else methods
     method_help = f"CLIK method (default {default_method})"
     if DRAKE_DIFFIK in methods:
         method_help += ("; drake_diffik is Drake's DifferentialInverseKinematicsSystem, "
@@ -65,7 +67,7 @@ def apply_controller_options(args: argparse.Namespace, clik: ConstrainedClikConf
     ``--tasks`` also clears ``clik.task_names`` so that the number selects the task set.
     """
     if args.method is not None:
-        clik.method.name = args.method
+        clik.method = select_method(clik.method, args.method)
     if args.tasks is not None:
         clik.num_tasks = args.tasks
         clik.task_names = []
@@ -117,7 +119,7 @@ def scenario_from_args(args: argparse.Namespace, *, motion: str | None) -> Scena
                                          how="with --scenario-name NAME") from None
     else:
         scenario = Scenario()
-        scenario.clik.method.name = args.default_method
+        scenario.clik.method = select_method(scenario.clik.method, args.default_method)
     if motion is not None:
         scenario.motion = str(motion)
     clik = scenario.clik

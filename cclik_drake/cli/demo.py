@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         CclikError: A bad option, motion file or model (printed as one line by the
             dispatcher). Nothing is written in that case.
     """
+    from cclik_drake.core.methods import select_method
     from cclik_drake.model import load_robot_model
     from cclik_drake.motion.cleanup import cleanup_notices
     from cclik_drake.plots import write_run_plots
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"Running clik (no constraints) on {args.motion} for comparison...",
               flush=True)
         clik_scenario = copy.deepcopy(scenario)
-        clik_scenario.clik.method.name = "clik"
+        clik_scenario.clik.method = select_method(clik_scenario.clik.method, "clik")
         clik_scenario.visualization.meshcat = False
         clik_record = run_scenario(clik_scenario, reference=reference,
                                    progress=progress).record

@@ -15,7 +15,7 @@ from cclik_drake.cli.common import (
     add_robot_option,
     apply_controller_options,
 )
-from cclik_drake.core.methods import METHOD_NAMES
+from cclik_drake.core.methods import method_names
 from cclik_drake.exceptions import ConfigError, InputFileError
 
 __all__ = ["add_parser", "run"]
@@ -49,7 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--send", default=None, metavar="HOST:PORT",
                         help="where to send joint-command datagrams (default: not sent)")
     # The live diagram runs ConstrainedClik itself: the core methods only, no drake_diffik.
-    add_controller_options(parser, methods=METHOD_NAMES)
+    add_controller_options(parser, methods=method_names())
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="stop after this long [s] (default: run until Ctrl-C)")
     parser.add_argument("--timeout", type=float, default=None, metavar="SECONDS",

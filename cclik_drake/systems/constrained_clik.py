@@ -20,6 +20,7 @@ from cclik_drake.core.methods import (
     StepInput,
     clik_step,
     get_method,
+    method_params,
 )
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model
@@ -184,7 +185,7 @@ class ConstrainedClik(JointPositionController):
         super().__init__(config=config, robot_diagram=robot_diagram, robot=robot,
                          q_initial=q_initial)
         n = self._n
-        self._method = self._config.method
+        self._method = method_params(self._config.method)  # the method's own config
         method = get_method(self._method.name)
         self._gains = np.repeat(self._descriptor_gains(), 3)
         self._targets = _redirect_targets(robot, self._task_names)

@@ -4,9 +4,10 @@ the :class:`Method` interface a method module implements (``docs/method.md``).""
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
 
+import dataclasses
 import math
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "CheckedInput",
     "ClikConfig",
     "Method",
+    "MethodParams",
     "StepHistory",
     "StepInput",
     "StepResult",
@@ -80,6 +82,46 @@ class ClikConfig:
             "clik.singular_threshold > 0",
             self.singular_threshold,
         )
+
+
+@dataclass
+class MethodParams:
+    """Base of every method's own config (its YAML tag is the class name).
+
+    It holds what every method shares, :class:`ClikConfig` (damping and default gains);
+    a method's subclass adds the method's own fields. :meth:`validate` checks every
+    field that is a config with a ``validate()``; a subclass with scalar fields extends it.
+    """
+
+    #: The method name this class is registered under (set by the registry; "" until then).
+    registered_name: ClassVar[str] = ""
+
+    # Damping and default gains of eqs 7-8 (all methods).
+    clik: ClikConfig = field(default_factory=ClikConfig)
+
+    @property
+    def name(self) -> str:
+        """The registered method name of this config class (``clik.method.name``)."""
+        if not type(self).registered_name:
+            raise ConfigError(f"the config class {type(self).__name__} belongs to no "
+                              f"registered method")
+        return type(self).registered_name
+
+    @name.setter
+    def name(self, value: str) -> None:
+        raise ConfigError(
+            f"cannot rename a !{type(self).__name__} config to {value!r}; choose another "
+            f"method with select_method(config, {value!r}) (or --set clik.method.name=...)")
+
+    def validate(self) -> None:
+        """Raises ConfigError when a field is invalid."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(f.type, type) and dataclasses.is_dataclass(f.type):
+                if not isinstance(value, f.type):
+                    raise ConfigError(f"expected a {f.type.__name__} for {f.name}, got "
+                                      f"{type(value).__name__}")
+                value.validate()
 
 
 class StepInput(NamedTuple):
@@ -248,47 +290,41 @@ def unredirected(x: CheckedInput) -> dict[str, Any]:
 class Method:
     """One CLIK method: its step, its influence distance and its velocity-limit policy.
 
-    A method module subclasses this, sets :attr:`name` (and :attr:`config_field` if its
-    parameters live in a :class:`~cclik_drake.core.methods.MethodConfig` field, or
-    overrides :meth:`params`) and implements :meth:`solve`; then registers an instance
-    with :func:`~cclik_drake.core.methods.register_method`. :meth:`solve` and
-    :meth:`limit_velocity` are called by ``clik_step`` inside its finiteness guard, so
-    they may assume finite inputs and need not catch ``LinAlgError``.
+    A method module subclasses this, sets :attr:`name` and, if the method has parameters,
+    :attr:`config_class` (a :class:`MethodParams` dataclass of its own), implements
+    :meth:`solve`, and registers an instance with
+    :func:`~cclik_drake.core.methods.register_method`. Every hook gets the method's own
+    config. :meth:`solve` and :meth:`limit_velocity` are called by ``clik_step`` inside
+    its finiteness guard, so they may assume finite inputs and need not catch
+    ``LinAlgError``.
     """
 
     #: The ``clik.method.name`` that selects this method.
     name: ClassVar[str] = ""
-    #: Attribute of ``MethodConfig`` holding this method's parameters (None: no field).
-    config_field: ClassVar[str | None] = None
+    #: This method's own config dataclass (a :class:`MethodParams`; its class name is the
+    #: YAML tag). None: the registry makes an empty one, named after :attr:`name`.
+    config_class: ClassVar[type[MethodParams] | None] = None
     #: Whether the controller runs its dedicated QP update (``ConstrainedClik._update_qp``:
     #: warm state q̇_prev, no Delta-rule history, no weights) instead of the generic
     #: ``clik_step`` update (which keeps the history of eqs 10 and 16 as discrete state).
     qp_update: ClassVar[bool] = False
 
-    def params(self, config: Any) -> Any:
-        """This method's parameters out of a ``MethodConfig`` (None when it has none)."""
-        return None if self.config_field is None else getattr(config, self.config_field)
-
-    def validate(self, config: Any) -> None:
-        """Raises ConfigError on invalid parameters (beyond the ``MethodConfig`` fields,
-        which ``MethodConfig.validate`` checks for every method)."""
-
-    def influence_distance(self, config: Any) -> float:
+    def influence_distance(self, config: MethodParams) -> float:
         """Distance below which a pair enters the method's constraint terms [m]
         (``-inf``: none does; the controller then computes no pair Jacobian)."""
         return -math.inf
 
-    def solve(self, config: Any, x: CheckedInput, inp: StepInput,
+    def solve(self, config: MethodParams, x: CheckedInput, inp: StepInput,
               history: StepHistory) -> StepResult:
         """One step before the joint-velocity limit (see ``clik_step``)."""
         raise NotImplementedError
 
-    def guard_distance(self, config: Any) -> float | None:
+    def guard_distance(self, config: MethodParams) -> float | None:
         """Distance d_c inside which the saturated velocity must not let a pair approach
         faster than the uniformly scaled one does (None: no such guard)."""
         return None
 
-    def limit_velocity(self, config: Any, x: CheckedInput, inp: StepInput,
+    def limit_velocity(self, config: MethodParams, x: CheckedInput, inp: StepInput,
                        result: StepResult) -> StepResult:
         """Joint-velocity limits (not in the paper) that keep the constraint guarantees
         (``docs/method.md`` (M33)).

@@ -2,35 +2,50 @@
 limits, joint speeds and eq 24's normal velocity as inequalities
 (``cclik_drake.core.constrained_qp``; ``docs/constrained_qp.md``, ``docs/method.md`` (M35))."""
 
+# No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
+# ``dataclasses.fields(...).type`` directly and needs real types, not strings.
+
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from cclik_drake.core.clik import stack_task_command
-from cclik_drake.core.constrained_qp import build_qp, solve_qp
+from cclik_drake.core.constrained_qp import ConstrainedQpConfig, build_qp, solve_qp
 from cclik_drake.core.methods.base import (
     EMPTY_HISTORY,
     CheckedInput,
     Method,
+    MethodParams,
     StepHistory,
     StepInput,
     StepResult,
     unredirected,
 )
 
-__all__ = ["ConstrainedQp"]
+__all__ = ["ConstrainedQp", "ConstrainedQpMethod"]
+
+
+@dataclass
+class ConstrainedQpMethod(MethodParams):
+    """Method ``constrained_qp``'s config (YAML ``!ConstrainedQpMethod``); K is
+    ``clik.gains``."""
+
+    # The QP step.
+    constrained_qp: ConstrainedQpConfig = field(default_factory=ConstrainedQpConfig)
 
 
 class ConstrainedQp(Method):
     """The QP step; the controller runs it in its own update (``qp_update``)."""
 
     name = "constrained_qp"
-    config_field = "constrained_qp"
+    config_class = ConstrainedQpMethod
     qp_update = True
 
-    def influence_distance(self, config) -> float:
+    def influence_distance(self, config: ConstrainedQpMethod) -> float:
         """Pairs beyond ``constrained_qp.influence_distance`` get no constraint row."""
         return config.constrained_qp.influence_distance
 
-    def solve(self, config, x: CheckedInput, inp: StepInput,
+    def solve(self, config: ConstrainedQpMethod, x: CheckedInput, inp: StepInput,
               history: StepHistory) -> StepResult:
         """Builds and solves the QP (it uses ``clik.gains`` for K through ``inp.gains``)."""
         n = x.J.shape[1]
@@ -47,7 +62,7 @@ class ConstrainedQp(Method):
                           damping=config.constrained_qp.damping,
                           **{**unredirected(x), "fallback_used": step.failed})
 
-    def limit_velocity(self, config, x: CheckedInput, inp: StepInput,
+    def limit_velocity(self, config: ConstrainedQpMethod, x: CheckedInput, inp: StepInput,
                        result: StepResult) -> StepResult:
         """Nothing to do: the QP's bounds hold the limit already."""
         return result

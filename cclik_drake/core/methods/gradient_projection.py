@@ -4,7 +4,7 @@ collision potential of eq 17 (``docs/method.md`` (M22))."""
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -14,6 +14,7 @@ from cclik_drake.core.methods.base import (
     EMPTY_HISTORY,
     CheckedInput,
     Method,
+    MethodParams,
     StepHistory,
     StepInput,
     StepResult,
@@ -25,7 +26,7 @@ from cclik_drake.core.methods.base import (
 )
 from cclik_drake.core.methods.weighting import validate_potential
 
-__all__ = ["GradientProjection", "GradientProjectionConfig"]
+__all__ = ["GradientProjection", "GradientProjectionConfig", "GradientProjectionMethod"]
 
 
 @dataclass
@@ -62,17 +63,26 @@ class GradientProjectionConfig:
         )
 
 
+@dataclass
+class GradientProjectionMethod(MethodParams):
+    """Method ``gradient_projection``'s config (YAML ``!GradientProjectionMethod``)."""
+
+    # Null-space gradient descent.
+    gradient_projection: GradientProjectionConfig = field(
+        default_factory=GradientProjectionConfig)
+
+
 class GradientProjection(Method):
     """q̇ = J+ v + (I - J+ J)(-k ∇P_total) (section III)."""
 
     name = "gradient_projection"
-    config_field = "gradient_projection"
+    config_class = GradientProjectionMethod
 
-    def influence_distance(self, config) -> float:
+    def influence_distance(self, config: GradientProjectionMethod) -> float:
         """Pairs beyond ``gradient_projection.influence_distance`` are left out of ∇P."""
         return config.gradient_projection.influence_distance
 
-    def solve(self, config, x: CheckedInput, inp: StepInput,
+    def solve(self, config: GradientProjectionMethod, x: CheckedInput, inp: StepInput,
               history: StepHistory) -> StepResult:
         """The task solve plus the projected descent of eq 17's summed potential."""
         gp = config.gradient_projection
@@ -88,7 +98,7 @@ class GradientProjection(Method):
         return StepResult(qdot=qdot, w=w, history=EMPTY_HISTORY, damping=lam,
                           **unredirected(x))
 
-    def limit_velocity(self, config, x: CheckedInput, inp: StepInput,
+    def limit_velocity(self, config: GradientProjectionMethod, x: CheckedInput, inp: StepInput,
                        result: StepResult) -> StepResult:
         """Uniform scaling only (saturation would undo the null-space descent)."""
         return scale_uniformly(inp, result)

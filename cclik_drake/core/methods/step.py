@@ -12,7 +12,7 @@ from cclik_drake.core.methods.base import (
     StepResult,
     check_input,
 )
-from cclik_drake.core.methods.config import MethodConfig
+from cclik_drake.core.methods.config import MethodSpec, method_params
 from cclik_drake.core.methods.registry import get_method
 
 __all__ = ["clik_step"]
@@ -38,7 +38,7 @@ def _zero_result(x: StepInput, history: StepHistory | None, damping: float) -> S
 
 
 def clik_step(
-    config: MethodConfig, inp: StepInput, history: StepHistory | None = None, *,
+    config: MethodSpec, inp: StepInput, history: StepHistory | None = None, *,
     config_validated: bool = False,
 ) -> StepResult:
     """One stateless step of the configured method (eqs 7-8, 10, 16, 21-24).
@@ -54,7 +54,8 @@ def clik_step(
             J^*_W (\\dot x_r' + K' e) + \\delta & \\text{hybrid (eq 24, weighted)}
         \\end{cases}
 
-    The method registered as ``config.name`` computes the step
+    The method registered as ``config.name`` computes the step, with its own config
+    (:func:`~cclik_drake.core.methods.config.method_params`)
     (:meth:`~cclik_drake.core.methods.base.Method.solve`) and then applies its
     joint-velocity limit (:meth:`~cclik_drake.core.methods.base.Method.limit_velocity`).
     The Delta rules of eqs 10 and 16 compare with ``history``; the per-pair history is
@@ -68,7 +69,7 @@ def clik_step(
     ``qdot`` (and the unchanged history) with a logged warning.
 
     Args:
-        config: Method and parameters; validated here.
+        config: Method and parameters (either form of ``clik.method``); validated here.
         inp: The step's inputs (shapes validated here).
         history: The previous step's ``result.history``, or None on the first step.
         config_validated: True skips ``config.validate()`` when the caller has validated
@@ -83,10 +84,11 @@ def clik_step(
     """
     if not config_validated:
         config.validate()
-    method = get_method(config.name)
+    params = method_params(config)
+    method = get_method(params.name)
     x = check_input(inp)
     history = EMPTY_HISTORY if history is None else history
-    lam0 = float(config.clik.damping)
+    lam0 = float(params.clik.damping)
     values = (x.q, x.J.ravel(), x.x_dot_ref, x.error, x.gains, x.d, x.G.ravel(),
               x.normals.ravel())
     if not np.isfinite(np.concatenate(values)).all():
@@ -94,17 +96,17 @@ def clik_step(
         return _zero_result(inp, history, lam0)
     try:
         with np.errstate(all="ignore"):
-            result = method.solve(config, x, inp, history)
-            result = method.limit_velocity(config, x, inp, result)
+            result = method.solve(params, x, inp, history)
+            result = method.limit_velocity(params, x, inp, result)
     except (np.linalg.LinAlgError, FloatingPointError, RuntimeError) as err:
         _logger.warning(
-            "clik_step: %s failed (%s); commanding zero joint velocity", config.name, err
+            "clik_step: %s failed (%s); commanding zero joint velocity", params.name, err
         )
         return _zero_result(inp, history, lam0)
     finite = (result.qdot, result.w, result.x_dot_ref_used, result.gain_scale)
     if not np.isfinite(np.concatenate(finite)).all() or not math.isfinite(result.damping):
         _logger.warning(
-            "clik_step: non-finite %s result; commanding zero joint velocity", config.name
+            "clik_step: non-finite %s result; commanding zero joint velocity", params.name
         )
         return _zero_result(inp, history, lam0)
     return result

@@ -4,7 +4,7 @@
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,6 +13,7 @@ from cclik_drake.core.methods.base import (
     EMPTY_HISTORY,
     CheckedInput,
     Method,
+    MethodParams,
     StepHistory,
     StepInput,
     StepResult,
@@ -24,7 +25,7 @@ from cclik_drake.core.methods.base import (
 from cclik_drake.core.pseudo_inverse import weighted_damped_pinv
 from cclik_drake.core.virtual_surface import VirtualSurfacePairs, virtual_surface_velocity
 
-__all__ = ["VirtualSurface", "VirtualSurfaceConfig", "redirected_step"]
+__all__ = ["VirtualSurface", "VirtualSurfaceConfig", "VirtualSurfaceMethod", "redirected_step"]
 
 
 @dataclass
@@ -63,6 +64,14 @@ class VirtualSurfaceConfig:
             "virtual_surface.min_redirect_effect >= 0",
             self.min_redirect_effect,
         )
+
+
+@dataclass
+class VirtualSurfaceMethod(MethodParams):
+    """Method ``virtual_surface``'s config (YAML ``!VirtualSurfaceMethod``)."""
+
+    # Virtual surface.
+    virtual_surface: VirtualSurfaceConfig = field(default_factory=VirtualSurfaceConfig)
 
 
 def redirected_step(vs: VirtualSurfaceConfig, d_c: float, x: CheckedInput, inp: StepInput,
@@ -107,17 +116,17 @@ class VirtualSurface(Method):
     """Eq 24 with J*_{W=I} and d_c = ``virtual_surface.critical_distance``."""
 
     name = "virtual_surface"
-    config_field = "virtual_surface"
+    config_class = VirtualSurfaceMethod
 
-    def influence_distance(self, config) -> float:
+    def influence_distance(self, config: VirtualSurfaceMethod) -> float:
         """Only pairs inside d_c are redirected."""
         return config.virtual_surface.critical_distance
 
-    def guard_distance(self, config) -> float:
+    def guard_distance(self, config: VirtualSurfaceMethod) -> float:
         """The velocity limit must not let a pair inside d_c approach faster."""
         return config.virtual_surface.critical_distance
 
-    def solve(self, config, x: CheckedInput, inp: StepInput,
+    def solve(self, config: VirtualSurfaceMethod, x: CheckedInput, inp: StepInput,
               history: StepHistory) -> StepResult:
         """Eq 24, unweighted."""
         w = np.ones(x.J.shape[1])

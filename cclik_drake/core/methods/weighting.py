@@ -5,7 +5,7 @@ in the weighted CLIK of eqs 7-8 (the paper's proposed method; ``docs/method.md``
 # No ``from __future__ import annotations`` here: pydrake's ``yaml_load_typed`` reads
 # ``dataclasses.fields(...).type`` directly and needs real types, not strings.
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +22,7 @@ from cclik_drake.core.joint_limit_weighting import joint_limit_gradient, joint_l
 from cclik_drake.core.methods.base import (
     CheckedInput,
     Method,
+    MethodParams,
     StepHistory,
     StepInput,
     StepResult,
@@ -32,7 +33,7 @@ from cclik_drake.core.methods.base import (
 )
 from cclik_drake.core.pseudo_inverse import solve_weighted_damped
 
-__all__ = ["DELTA_RULES", "Weighting", "WeightingConfig", "joint_weights",
+__all__ = ["DELTA_RULES", "Weighting", "WeightingConfig", "WeightingMethod", "joint_weights",
            "validate_potential"]
 
 DELTA_RULES = ("gradient_change", "predicted_motion")
@@ -97,6 +98,14 @@ class WeightingConfig:
         )
 
 
+@dataclass
+class WeightingMethod(MethodParams):
+    """Method ``weighting``'s config (YAML ``!WeightingMethod``)."""
+
+    # Weighting matrix W.
+    weighting: WeightingConfig = field(default_factory=WeightingConfig)
+
+
 def _predicted_weights(grad: NDArray[np.float64], qdot0: NDArray[np.float64]
                        ) -> NDArray[np.float64]:
     """``delta_rule="predicted_motion"``: 1 + |g_i| where q̇0_i increases the potential
@@ -153,13 +162,13 @@ class Weighting(Method):
     """q̇ = J*_W (ẋ_r + K e) with W of eqs 10, 16, 21-23."""
 
     name = "weighting"
-    config_field = "weighting"
+    config_class = WeightingMethod
 
-    def influence_distance(self, config) -> float:
+    def influence_distance(self, config: WeightingMethod) -> float:
         """Pairs beyond ``weighting.influence_distance`` contribute W_COL_j = I (eq 21)."""
         return config.weighting.influence_distance
 
-    def solve(self, config, x: CheckedInput, inp: StepInput,
+    def solve(self, config: WeightingMethod, x: CheckedInput, inp: StepInput,
               history: StepHistory) -> StepResult:
         """Eq 7 with the weighted damped pseudo-inverse of eq 8."""
         w, new_history = joint_weights(config.weighting, x, int(inp.num_checked_pairs),
