@@ -39,7 +39,11 @@ from cclik_drake.motion.reference import ReferenceTrajectory
 from cclik_drake.robot_builder import add_described_robot
 from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.controller_base import JointPositionController
-from cclik_drake.systems.controllers import make_controller
+from cclik_drake.systems.controllers import (
+    ControllerModel,
+    load_controller_model,
+    make_controller,
+)
 from cclik_drake.systems.kinematics_monitor import KinematicsMonitor
 
 __all__ = [
@@ -162,7 +166,11 @@ def add_display_geometry(
     """Add a scene graph posed from the commanded q (no dynamics) for visualisation.
 
     Used when there is no servo plant whose scene graph could be shown instead; only
-    the robot is drawn (not the scenario's obstacles).
+    the robot is drawn (not the scenario's obstacles). It needs a plant of its own: the
+    visualiser draws a SceneGraph of this diagram, and the controller's plant and scene
+    graph belong to the controller's robot diagram (a Drake system is in one diagram
+    only). Pass the run's loaded :class:`RobotDescription` as ``model_path`` so that
+    only the model file is parsed again.
 
     Args:
         builder: Receives the systems ``display_scene_graph`` and ``display_pose``.
@@ -187,8 +195,16 @@ def add_display_geometry(
 
 def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory,
                            q_initial: np.ndarray | None = None,
-                           meshcat: Meshcat | None = None) -> ScenarioDiagram:
+                           meshcat: Meshcat | None = None,
+                           controller_model: ControllerModel | None = None
+                           ) -> ScenarioDiagram:
     """Build the retargeting diagram of ``scenario`` playing ``reference``.
+
+    The robot model is loaded once: the controller and the kinematics monitors share
+    ``controller_model``. The servo plant and the display geometry are plants of this
+    diagram and parse the model file again (a Drake system belongs to one diagram, and
+    the controller's plant is in its own robot diagram, which is evaluated outside this
+    one); they get the already loaded robot description.
 
     Args:
         scenario: The scenario (model, method, task set, rate, servo, visualisation).
@@ -196,14 +212,21 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
         q_initial: Initial joint positions of controller and servo plant; default the
             model's neutral pose.
         meshcat: Meshcat instance; visualisation is added only when given and enabled.
+        controller_model: The run's controller robot model
+            (:func:`~cclik_drake.systems.controllers.load_controller_model` of this
+            scenario); None loads it.
     """
     scenario.validate()
-    model_path = resolve_robot_model(scenario)
+    if controller_model is None:
+        model_path = model_description(resolve_robot_model(scenario))
+        controller_model = load_controller_model(config=scenario.clik, model_path=model_path,
+                                                 obstacles=scenario.obstacles)
+    else:
+        model_path = controller_model.robot.description or resolve_robot_model(scenario)
     builder = DiagramBuilder()
     # ConstrainedClik, or DrakeDiffIk for method "drake_diffik" (same ports).
-    clik = builder.AddSystem(make_controller(config=scenario.clik, model_path=model_path,
-                                             obstacles=scenario.obstacles,
-                                             q_initial=q_initial))
+    clik = builder.AddSystem(make_controller(config=scenario.clik, q_initial=q_initial,
+                                             model=controller_model))
     clik_robot = clik.robot
     clik.set_name(DRAKE_DIFFIK if scenario.clik.method.name == DRAKE_DIFFIK
                   else "constrained_clik")
@@ -222,10 +245,9 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     builder.Connect(velocity_source.get_output_port(),
                     clik.get_reference_velocity_input_port())
 
-    # The monitors share the controller's robot model (loaded once); DrakeDiffIk's is
-    # its collision checker's, so they load their own then.
-    shared_model = (None if scenario.clik.method.name == DRAKE_DIFFIK
-                    else (clik.kinematics.robot_diagram, clik_robot))
+    # The monitors share the controller's robot model (for DrakeDiffIk, its collision
+    # checker's RobotDiagram; each system keeps its own contexts).
+    shared_model = (controller_model.robot_diagram, controller_model.robot)
     monitor = add_monitor(builder, model_path=model_path, obstacles=scenario.obstacles,
                           task_names=clik.task_names, name="commanded_monitor",
                           input_port=clik.get_commanded_position_output_port(),
@@ -311,6 +333,12 @@ def add_servo(builder: DiagramBuilder, *, scenario: Scenario, model_path,
 
     Its PD gains are scaled by ``scenario.servo.gain_scale``, its feed-forward torque is
     zero, and with ``clik.feedback_from_measured`` its state closes the controller's loop.
+
+    The servo plant is a plant of its own, parsed from the model file again: it is a
+    discrete plant with PD servos that must be in ``builder``'s diagram, while the
+    controller's (continuous) plant belongs to the controller's robot diagram, and a
+    Drake system belongs to one diagram only. Pass the run's loaded
+    :class:`RobotDescription` as ``model_path`` so the description is not read again.
 
     Returns:
         The servo plant's handles (plant named ``servo_plant``).

@@ -19,7 +19,7 @@ from cclik_drake.diagram_builder import (
     settle_initial_pose,
 )
 from cclik_drake.exceptions import ConfigError
-from cclik_drake.model import RobotModel, load_robot_model
+from cclik_drake.model import RobotModel, model_description
 from cclik_drake.motion.clip import MotionClip
 from cclik_drake.motion.joint_map import load_joint_map
 from cclik_drake.motion.reading import read_motion
@@ -33,7 +33,11 @@ from cclik_drake.scenario import (
     resolve_robot_model,
     scenario_to_dict,
 )
-from cclik_drake.systems.controllers import make_controller
+from cclik_drake.systems.controllers import (
+    ControllerModel,
+    load_controller_model,
+    make_controller,
+)
 
 __all__ = ["ScenarioRun", "load_motion_clip", "make_scenario_reference", "run_scenario"]
 
@@ -91,7 +95,8 @@ def make_scenario_reference(scenario: Scenario, robot: RobotModel,
         align_heading=ref.align_heading, repair_jumps=ref.repair_jumps)
 
 
-def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory) -> np.ndarray:
+def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory,
+                  model: ControllerModel | None = None) -> np.ndarray:
     config = scenario.clik
     if config.feedback_from_measured:
         from dataclasses import replace
@@ -99,7 +104,7 @@ def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory) -> np.ndar
         config = replace(config, feedback_from_measured=False)
     # The scenario's own controller (ConstrainedClik, or DrakeDiffIk for drake_diffik).
     clik = make_controller(config=config, model_path=resolve_robot_model(scenario),
-                           obstacles=scenario.obstacles)
+                           obstacles=scenario.obstacles, model=model)
     return settle_initial_pose(clik, reference, scenario.reference.settle_time)
 
 
@@ -121,12 +126,15 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
     """
     scenario.validate()
     model_path = resolve_robot_model(scenario)
+    # The robot model is loaded once: the references' scaling, the settling controller,
+    # the controller and its monitors share it (see build_scenario_diagram).
+    model = load_controller_model(config=scenario.clik, model_path=model_description(model_path),
+                                  obstacles=scenario.obstacles)
     if reference is None:
-        _, robot = load_robot_model(model_path=model_path, obstacles=scenario.obstacles)
-        reference = make_scenario_reference(scenario, robot)
-    q0 = _initial_pose(scenario, reference)
+        reference = make_scenario_reference(scenario, model.robot)
+    q0 = _initial_pose(scenario, reference, model)
     handles = build_scenario_diagram(scenario=scenario, reference=reference,
-                                     q_initial=q0, meshcat=meshcat)
+                                     q_initial=q0, meshcat=meshcat, controller_model=model)
     end_time = reference.end_time
     if scenario.duration > 0:
         end_time = min(end_time, reference.start_time + scenario.duration)

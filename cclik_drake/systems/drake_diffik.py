@@ -364,6 +364,9 @@ class DrakeDiffIk(JointPositionController):
         model_path: Robot model; default the bundled model.
         obstacles: Environment obstacles welded to the world.
         q_initial: (n,) initial joint positions; default the model's neutral pose.
+        checker_model: A checker and its robot from :func:`make_diffik_collision_checker`
+            to share (e.g. with the run's settling controller; each system keeps its own
+            contexts); None makes one from ``model_path`` and ``obstacles``.
     """
 
     # The shared warnings and debug messages keep this module's logger name.
@@ -372,14 +375,16 @@ class DrakeDiffIk(JointPositionController):
     def __init__(self, *, config: ConstrainedClikConfig | None = None,
                  model_path: str | Path | RobotDescription | None = None,
                  obstacles: Sequence[Obstacle] = (),
-                 q_initial: np.ndarray | None = None) -> None:
+                 q_initial: np.ndarray | None = None,
+                 checker_model: tuple[SceneGraphCollisionChecker, RobotModel] | None = None
+                 ) -> None:
         if config is None:
             config = ConstrainedClikConfig()
             config.method.name = DRAKE_DIFFIK
         config.validate()
 
-        checker, robot = make_diffik_collision_checker(model_path=model_path,
-                                                       obstacles=obstacles)
+        checker, robot = checker_model or make_diffik_collision_checker(
+            model_path=model_path, obstacles=obstacles)
         robot_diagram = checker.model()
         super().__init__(config=config, robot_diagram=robot_diagram, robot=robot,
                          q_initial=q_initial)
