@@ -26,9 +26,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 # The servo, monitor and Meshcat pieces of the offline diagram.
+from cclik_drake.controller_config import DRAKE_DIFFIK
 from cclik_drake.diagram_builder import add_meshcat, add_monitor, add_overlay, add_servo
 from cclik_drake.exceptions import ConfigError, ModelError
-from cclik_drake.model import RobotModel, load_robot_model
+from cclik_drake.model import RobotModel, model_description
 from cclik_drake.online.authentication import (
     AllowList,
     ReceivePolicy,
@@ -55,6 +56,7 @@ from cclik_drake.online.transport import (
 from cclik_drake.runner import robot_dimensions
 from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.constrained_clik import ConstrainedClik
+from cclik_drake.systems.controllers import load_controller_model, make_controller
 
 __all__ = [
     "DEFAULT_LISTEN",
@@ -194,12 +196,17 @@ def build_streaming_diagram(*, config: StreamConfig, queue: DatagramQueue,
     """
     config.validate()
     scenario = config.scenario
-    model_path = resolve_robot_model(scenario)
+    if scenario.clik.method.name == DRAKE_DIFFIK:
+        raise ConfigError("stream runs the core methods (ConstrainedClik), not "
+                          "'drake_diffik'")
+    # As build_scenario_diagram: the model is loaded once, for the controller and the
+    # monitor; the servo plant and display geometry get the loaded description.
+    model_path = model_description(resolve_robot_model(scenario))
     builder = DiagramBuilder()
-    robot_diagram, clik_robot = load_robot_model(model_path=model_path,
-                                                 obstacles=scenario.obstacles)
-    clik = builder.AddSystem(ConstrainedClik(robot_diagram=robot_diagram, robot=clik_robot,
-                                             config=scenario.clik))
+    model = load_controller_model(config=scenario.clik, model_path=model_path,
+                                  obstacles=scenario.obstacles)
+    robot_diagram, clik_robot = model.robot_diagram, model.robot
+    clik = builder.AddSystem(make_controller(config=scenario.clik, model=model))
     clik.set_name("constrained_clik")
     period = clik.period
     reference = OnlineReference(robot_dimensions(clik_robot), task_names=clik.task_names,

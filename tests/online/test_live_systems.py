@@ -145,3 +145,27 @@ command: {names_every: 1}
     bad = StreamConfig(source_lead=0.0045)
     with pytest.raises(ConfigError):
         bad.validate()
+
+
+def test_stream_builds_its_controller_through_make_controller(monkeypatch):
+    """The live diagram's controller comes from the shared path (a tagged method config
+    from YAML included), and drake_diffik is refused in one line."""
+    from cclik_drake.core.methods import select_method
+    from cclik_drake.online import streaming
+
+    built = []
+    make = streaming.make_controller
+    monkeypatch.setattr(streaming, "make_controller",
+                        lambda **kw: built.append(kw["config"]) or make(**kw))
+    text = """
+scenario:
+  clik: {num_tasks: 4, method: !WeightingMethod {weighting: {rho: 0.5}}}
+  servo: {enabled: false}
+"""
+    config = yaml_load_typed(schema=StreamConfig, data=text, defaults=StreamConfig())
+    handles = build_streaming_diagram(config=config, queue=InMemoryPoseSource(), sink=None)
+    assert built == [config.scenario.clik]
+    assert handles.clik._method.weighting.rho == 0.5
+    config.scenario.clik.method = select_method(config.scenario.clik.method, "drake_diffik")
+    with pytest.raises(ConfigError, match="not 'drake_diffik'"):
+        build_streaming_diagram(config=config, queue=InMemoryPoseSource(), sink=None)
