@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from cclik_drake.core.methods.config import DEFAULT_METHOD
+
 __all__ = ["ROBOTS_FOLDER", "robot_section", "robot_sections"]
 
 ROBOTS_FOLDER = "robots"
@@ -98,7 +100,7 @@ def robot_section(data: Mapping[str, Any], folder: Path, link: str) -> list[str]
     """
     runs = list(data.get("runs", []))
     name = _robot_name(data, folder)
-    default = data.get("default_method", "constrained_qp")
+    default = data.get("default_method", DEFAULT_METHOD)
     clips = list(data.get("clips", []))
     tasks = [int(t) for t in data.get("options", {}).get("tasks", [8, 4])]
     main = [r for r in _ok(runs, "main") if r["method"] == default]

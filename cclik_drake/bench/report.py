@@ -45,6 +45,7 @@ from cclik_drake.bench.targets import (
     _targets,
     _us,
 )
+from cclik_drake.core.methods.config import DEFAULT_METHOD
 from cclik_drake.metrics import CHATTER_SPEED
 from cclik_drake.robot_report import robot_sections
 
@@ -160,7 +161,7 @@ def _bare_section(data: Mapping[str, Any], runs: Sequence[dict[str, Any]],
     if not bare:
         return []
     idx = _index(runs)
-    default = data.get("default_method") or "constrained_qp"
+    default = data.get("default_method") or DEFAULT_METHOD
     shown = [m for m in dict.fromkeys((default, *SPEED_METHODS, _DRAKE_DIFFIK))
              if any(r["method"] == m for r in runs)]
     lines = ["## Step time against Drake's bare loop", "",

@@ -18,6 +18,7 @@ from cclik_drake.bench.common import (
     _ok,
     _pooled_rms,
 )
+from cclik_drake.core.methods.config import DEFAULT_METHOD
 
 _log = logging.getLogger("cclik_drake.benchmark")
 
@@ -142,7 +143,7 @@ def _issue12_targets(data: Mapping[str, Any]) -> list[str]:
     clips = [c for c in data.get("clips", []) if any(r["clip"] == c for r in runs)] or \
         sorted({r["clip"] for r in runs})
     task_sets = [int(t) for t in data.get("options", {}).get("tasks", BENCH_TASK_SETS)]
-    default = data.get("default_method") or "constrained_qp"
+    default = data.get("default_method") or DEFAULT_METHOD
     mine = [r for r in runs if r["method"] == default]
     expected = len(clips) * len(task_sets)
     lines: list[str] = [f"Default method `{default}` (what `retarget`, `demo`, `stream` and "
