@@ -312,8 +312,9 @@ class ConstrainedClik(JointPositionController):
         """:meth:`_update_qp` as one compiled call after Drake's query (same results up
         to rounding; the tests compare the two)."""
         started = time.perf_counter()
+        discrete = context.get_discrete_state()  # the groups by index: fewer pybind calls
         if self._measured_state is None:
-            q = context.get_discrete_state(self._q_index).get_value()  # read-only view
+            q = discrete.value(self._q_index)  # a read-only view
             robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
                 context).GetMutableValueOrThrow()
             self._kin.set_positions(robot_context, q)
@@ -325,8 +326,8 @@ class ConstrainedClik(JointPositionController):
             robot_context, jacobian_distance=self._jacobian_distance,
             max_distance=self._query_distance)
         q_next, qdot, error, flags = self._native_step.step(
-            q, context.get_discrete_state(self._qdot_index).get_value(), x_ref, x_dot_ref,
-            active, swapped, p_ACa, nhat, close)
+            q, discrete.value(self._qdot_index), x_ref, x_dot_ref, active, swapped, p_ACa,
+            nhat, close)
         if flags:
             if flags & kernels.native.NON_FINITE_REFERENCE:
                 self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
@@ -335,16 +336,15 @@ class ConstrainedClik(JointPositionController):
                                   "zero joint velocity", context.get_time())
             if flags & kernels.native.CLAMPED:
                 self._log.debug("joint clamp at t=%.4f", context.get_time())
-        counters = context.get_discrete_state(self._counters_index).get_value()
-        mutable = state.get_mutable_discrete_state
-        mutable(self._counters_index).SetFromVector(np.array((
+        counters = discrete.value(self._counters_index)
+        out = state.get_mutable_discrete_state()
+        out.set_value(self._counters_index, np.array((
             counters[0] + 1.0, counters[1] + bool(flags & kernels.native.CLAMPED),
             counters[2] + bool(flags & kernels.native.FAILED), time.perf_counter() - started)))
-        mutable(self._q_index).SetFromVector(q_next)
-        mutable(self._qdot_index).SetFromVector(qdot)
-        mutable(self._error_index).SetFromVector(error)
-        mutable(self._distance_index).SetFromVector(
-            np.minimum(distance, self._query_distance))
+        out.set_value(self._q_index, q_next)
+        out.set_value(self._qdot_index, qdot)
+        out.set_value(self._error_index, error)
+        out.set_value(self._distance_index, np.minimum(distance, self._query_distance))
 
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule

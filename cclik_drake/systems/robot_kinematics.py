@@ -96,6 +96,8 @@ class RobotKinematics:
         self._task_frames = [robot.task_frames[name] for name in self.task_names]
         self.num_positions = plant.num_positions()
         inspector = robot.scene_graph.model_inspector()
+        self._scene_graph = robot.scene_graph
+        self._query_port = robot.scene_graph.get_query_output_port()
         # Pair identity: (id_A, id_B) as stored in RobotModel; Drake may report either order.
         self._pair_index: dict[tuple, tuple[int, bool]] = {}
         for index, pair in enumerate(robot.collision_pairs):
@@ -333,8 +335,8 @@ class RobotKinematics:
         return distance
 
     def _query_results(self, root_context: Context, max_distance: float) -> list:
-        sg_context = self.robot.scene_graph.GetMyContextFromRoot(root_context)
-        query = self.robot.scene_graph.get_query_output_port().Eval(sg_context)
+        sg_context = self._scene_graph.GetMyContextFromRoot(root_context)
+        query = self._query_port.Eval(sg_context)
         return query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
 
     def _unculled_order(self, results: list) -> tuple[np.ndarray, np.ndarray]:
