@@ -151,6 +151,14 @@ def convert_stl_to_obj(stl_path: Path, *, model_path: Path | None = None) -> Pat
     return out
 
 
+def _parse_model_xml(model_path: Path) -> ET.Element:
+    """The root element of a URDF or SDFormat file; ModelError if it cannot be read."""
+    try:
+        return ET.parse(model_path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ModelError(f"cannot load robot model {model_path}: {exc}") from None
+
+
 def sdformat_for_drake(model_path: Path,
                        package_path: Callable[[str], Path | None]) -> str | None:
     """SDFormat text with STL collision meshes replaced by cached OBJs, or None if none.
@@ -162,11 +170,7 @@ def sdformat_for_drake(model_path: Path,
     Raises:
         ModelError: Invalid XML, or an STL that cannot be read.
     """
-    try:
-        tree = ET.parse(model_path)
-    except (ET.ParseError, OSError) as exc:
-        raise ModelError(f"cannot load robot model {model_path}: {exc}") from None
-    root = tree.getroot()
+    root = _parse_model_xml(model_path)
     collision_uris = {id(uri) for collision in root.iter("collision")
                       for uri in collision.iterfind("geometry/mesh/uri")}
     converted = False
@@ -194,11 +198,7 @@ def urdf_for_drake(model_path: Path,
     Raises:
         ModelError: Invalid XML, or an STL that cannot be read.
     """
-    try:
-        tree = ET.parse(model_path)
-    except (ET.ParseError, OSError) as exc:
-        raise ModelError(f"cannot load robot model {model_path}: {exc}") from None
-    root = tree.getroot()
+    root = _parse_model_xml(model_path)
     converted = False
     for element in root.iter():
         if element.tag not in ("collision", "visual"):

@@ -45,8 +45,15 @@ void require(bool ok, const char* what) {
   if (!ok) throw std::invalid_argument(what);
 }
 
-std::vector<double> copy_of(const Array& x) { return {x.data(), x.data() + x.size()}; }
-std::vector<i64> copy_of(const Index& x) { return {x.data(), x.data() + x.size()}; }
+// A deep copy of x, same shape (a py::array_t copy constructor would share the buffer).
+template <typename T>
+py::array_t<T, py::array::c_style | py::array::forcecast> copy_of(
+    const py::array_t<T, py::array::c_style | py::array::forcecast>& x) {
+  py::array_t<T, py::array::c_style | py::array::forcecast> out(
+      std::vector<py::ssize_t>(x.shape(), x.shape() + x.ndim()));
+  std::copy(x.data(), x.data() + x.size(), out.mutable_data());
+  return out;
+}
 
 // out = X[0:3, :] * (v, w) for a 4x4 row-major homogeneous transform X.
 inline void transform(const double* X, const double* v, double w, double* out) {
@@ -626,31 +633,21 @@ class QpControllerStep {
         side_X_BG_(copy_of(side_X_BG)), q_min_(copy_of(q_min)), q_max_(copy_of(q_max)),
         q_nominal_(copy_of(q_nominal)), qdot_max_(copy_of(qdot_max)), gains_(copy_of(gains)),
         params_{damping, smoothing, null_space_smoothing, posture_gain, posture_weight,
-                null_space_threshold,
-                joint_limit_rate, safety_distance, influence_distance, collision_rate,
-                collision_deceleration, dt},
+                null_space_threshold, joint_limit_rate, safety_distance, influence_distance,
+                collision_rate, collision_deceleration, dt},
         clamp_tolerance_(clamp_tolerance) {
-    const JointTree tree = tree_view(order, parent, X_PF, X_MC, kind, q_index, axis);
-    axes_ = axis_view(tree.nb, local, local_body, prismatic, support, task_body, side_body,
-                      side_X_BG);
+    // The views point into the owned copies (the caller's arrays may change later).
+    tree_ = tree_view(order_, parent_, X_PF_, X_MC_, kind_, q_index_, axis_);
+    axes_ = axis_view(tree_.nb, local_, local_body_, prismatic_, support_, task_body_,
+                      side_body_, side_X_BG_);
     n_ = axes_.nv;
-    check_tree(tree, n_);
-    require(q_min.size() == n_ && q_max.size() == n_ && q_nominal.size() == n_,
+    check_tree(tree_, n_);
+    require(q_min_.size() == n_ && q_max_.size() == n_ && q_nominal_.size() == n_,
             "q_min, q_max, q_nominal: (n,)");
-    require(qdot_max.size() == 0 || qdot_max.size() == n_, "qdot_max: (n,) or empty");
-    require(gains.size() == 3 * axes_.nt, "gains: (3 nt,)");
+    require(qdot_max_.size() == 0 || qdot_max_.size() == n_, "qdot_max: (n,) or empty");
+    require(gains_.size() == 3 * axes_.nt, "gains: (3 nt,)");
     require(dt > 0, "dt > 0");
-    // Views of the owned copies.
-    tree_ = {tree.nb, order_.data(), static_cast<i64>(order_.size()), parent_.data(),
-             X_PF_.data(), X_MC_.data(), kind_.data(), q_index_.data(), axis_.data()};
-    axes_.local = local_.data();
-    axes_.local_body = local_body_.data();
-    axes_.prismatic = prismatic_.data();
-    axes_.support = support_.data();
-    axes_.task_body = task_body_.data();
-    axes_.side_body = side_body_.data();
-    axes_.side_X_BG = side_X_BG_.data();
-    X_.resize(16 * tree.nb);
+    X_.resize(16 * tree_.nb);
   }
 
   // One update: q, qdot_prev (n,); x_ref, x_dot_ref (3 nt,); the close pairs of Drake's
@@ -716,10 +713,10 @@ class QpControllerStep {
         const i64 r = 3 * t + c;
         error[r] = position_ok ? xr[r] - kin_.p_task[r] : 0.0;
         const double feed_forward = (position_ok && velocity_ok) ? xv[r] : 0.0;
-        v_[r] = feed_forward + gains_[r] * error[r];
+        v_[r] = feed_forward + gains_.data()[r] * error[r];
       }
     }
-    const double* qdot_max = qdot_max_.empty() ? nullptr : qdot_max_.data();
+    const double* qdot_max = qdot_max_.size() == 0 ? nullptr : qdot_max_.data();
     const bool ok = build_qp_into(m, n, kin_.J_task.data(), v_.data(), qd, q_min_.data(),
                                   q_max_.data(), q_nominal_.data(), qdot_prev.data(),
                                   qdot_max, k, distance_k_.data(), kin_.gradient.data(),
@@ -759,7 +756,7 @@ class QpControllerStep {
       double v = qdot_[i];
       if (qdot_max != nullptr) v = std::min(std::max(v, -qdot_max[i]), qdot_max[i]);
       const double free = qd[i] + dt * v;
-      const double held = std::min(std::max(free, q_min_[i]), q_max_[i]);
+      const double held = std::min(std::max(free, q_min_.data()[i]), q_max_.data()[i]);
       const double moved = held - free;
       clamped = clamped || moved > clamp_tolerance_ || moved < -clamp_tolerance_;
       q_next[i] = held;
@@ -770,14 +767,14 @@ class QpControllerStep {
   }
 
  private:
-  std::vector<i64> order_, parent_;
-  std::vector<double> X_PF_, X_MC_;
-  std::vector<i64> kind_, q_index_;
-  std::vector<double> axis_, local_;
-  std::vector<i64> local_body_, prismatic_;
-  std::vector<double> support_;
-  std::vector<i64> task_body_, side_body_;
-  std::vector<double> side_X_BG_, q_min_, q_max_, q_nominal_, qdot_max_, gains_;
+  Index order_, parent_;
+  Array X_PF_, X_MC_;
+  Index kind_, q_index_;
+  Array axis_, local_;
+  Index local_body_, prismatic_;
+  Array support_;
+  Index task_body_, side_body_;
+  Array side_X_BG_, q_min_, q_max_, q_nominal_, qdot_max_, gains_;
   QpParameters params_;
   double clamp_tolerance_;
   JointTree tree_;

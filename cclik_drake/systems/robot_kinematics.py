@@ -296,31 +296,20 @@ class RobotKinematics:
         p_ACa, nhat_BA_W, close_distance)``.
 
         ``distance`` (np,) is every pair's signed distance (inf beyond ``max_distance``);
-        the five lists hold, in Drake's order, each pair closer than ``jacobian_distance``:
+        the five lists hold, by pair index (:meth:`_close_results`), each pair closer than
+        ``jacobian_distance``:
         its index, whether Drake's A is the model's B, Drake's raw witness point on its A
         (in that geometry's frame), its normal (B to A) and its distance — the data
         :meth:`evaluate` reads.
         """
-        results = self._query_results(root_context, max_distance)
-        distance = np.full(self.num_pairs, np.inf)
-        active: list = []
-        swapped: list = []
-        p_ACa: list = []
-        nhat: list = []
-        close: list = []
-        get = self._pair_index.get
-        for result in results:
-            entry = get((result.id_A, result.id_B))
-            if entry is None:
-                continue  # a pair the robot model does not check (should not happen)
-            d = result.distance
-            distance[entry[0]] = d
-            if d < jacobian_distance:
-                active.append(entry[0])
-                swapped.append(entry[1])
-                p_ACa.append(result.p_ACa)
-                nhat.append(result.nhat_BA_W)
-                close.append(d)
+        distance, pairs = self._close_results(root_context, jacobian_distance, max_distance)
+        active, swapped, p_ACa, nhat, close = [], [], [], [], []
+        for index, is_swapped, result in pairs:
+            active.append(index)
+            swapped.append(is_swapped)
+            p_ACa.append(result.p_ACa)
+            nhat.append(result.nhat_BA_W)
+            close.append(distance[index])
         return distance, active, swapped, p_ACa, nhat, close
 
     def all_distances(self, root_context: Context) -> np.ndarray:

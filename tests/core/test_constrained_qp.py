@@ -95,6 +95,14 @@ def test_solution_equals_a_general_solver_with_active_constraints():
         assert (p.A @ step.qdot >= p.lower[n:] - 1e-8).all()
 
 
+def _free_problem(rng, n, m):
+    """(J, problem) with more joints than task rows, no joint limits and no pair near."""
+    J = rng.normal(size=(m, n))
+    return J, _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
+                       q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
+                       pair_gradient=np.zeros((1, n)))
+
+
 def test_posture_acts_in_the_free_directions_only():
     """With more joints than task rows the posture term moves the free directions towards
     k_p (q_nom - q) and leaves the task rows' solution (almost) alone."""
@@ -102,10 +110,7 @@ def test_posture_acts_in_the_free_directions_only():
     n, m = 8, 5
     cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, null_space_smoothing=0.0,
                               posture_weight=1.0, null_space_threshold=0.01)
-    J = rng.normal(size=(m, n))
-    x = _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
-                 q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
-                 pair_gradient=np.zeros((1, n)))
+    J, x = _free_problem(rng, n, m)
     step = solve_qp(build_qp(cfg, **x))
     np.testing.assert_allclose(J @ step.qdot, x["v"], atol=1e-3)  # tasks still met
     null = np.linalg.svd(J)[2][m:]  # (n - m, n) basis of J's null space
@@ -122,10 +127,7 @@ def test_null_space_smoothing_acts_in_the_free_directions_only(posture_weight):
     n, m = 8, 5
     cfg = ConstrainedQpConfig(damping=0.0, smoothing=0.0, null_space_smoothing=1.0,
                               posture_weight=posture_weight, null_space_threshold=0.01)
-    J = rng.normal(size=(m, n))
-    x = _problem(rng, n=n, m=m, k=1, J=J, qdot_max=None, q_min=np.full(n, -np.inf),
-                 q_max=np.full(n, np.inf), pair_distance=np.array([1.0]),
-                 pair_gradient=np.zeros((1, n)))
+    J, x = _free_problem(rng, n, m)
     step = solve_qp(build_qp(cfg, **x))
     np.testing.assert_allclose(J @ step.qdot, x["v"], atol=1e-3)  # tasks still met
     null = np.linalg.svd(J)[2][m:]
