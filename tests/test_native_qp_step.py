@@ -148,3 +148,105 @@ def test_vendored_daqp_equals_the_daqp_package():
             assert (flag >= 1) == (flag_native >= 1)
             if flag >= 1:
                 np.testing.assert_allclose(x_native, x, rtol=0, atol=1e-9)
+
+
+# -- the one-pair queries of the compiled step (QpControllerStep.step_query) ------------------
+
+def test_segment_distance_equals_dense_sampling_and_hand_cases():
+    segment_distance = kernels.native.segment_distance
+    rng = np.random.default_rng(11)
+    t = np.linspace(0.0, 1.0, 401)
+    for trial in range(60):
+        p0, p1, q0, q1 = rng.normal(size=(4, 3))
+        if trial % 5 == 1:
+            p1 = p0.copy()  # a point
+        if trial % 5 == 2:
+            q1 = q0 + (p1 - p0) * 0.5  # parallel segments
+        P = p0 + t[:, None] * (p1 - p0)
+        Q = q0 + t[:, None] * (q1 - q0)
+        sampled = np.linalg.norm(P[:, None] - Q[None], axis=2).min()
+        d = segment_distance(p0, p1, q0, q1)
+        assert d <= sampled + 1e-12
+        assert d >= sampled - 0.01 * np.linalg.norm(np.concatenate([p1 - p0, q1 - q0]))
+    x, y, z = np.eye(3)
+    assert segment_distance(-x, x, -y + z, y + z) == pytest.approx(1.0)  # crossing, 1 apart
+    assert segment_distance(-x, x, 2 * x + y, 3 * x + y) == pytest.approx(np.sqrt(2.0))
+    assert segment_distance(-x, x, -x + 2 * y, x + 2 * y) == pytest.approx(2.0)  # parallel
+    assert segment_distance(x, x, 2 * x, 2 * x) == pytest.approx(1.0)  # two points
+
+
+def test_bounding_capsules_contain_their_shapes():
+    from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, HalfSpace, Sphere
+
+    from cclik_drake.systems.robot_kinematics import bounding_capsule
+
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(4000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    cube = rng.uniform(-1.0, 1.0, size=(4000, 3))
+    shapes = {
+        "box": (Box(0.1, 0.4, 0.2), cube * [0.05, 0.2, 0.1]),
+        "ellipsoid": (Ellipsoid(0.05, 0.3, 0.12), u * [0.05, 0.3, 0.12]),
+        "cylinder": (Cylinder(0.04, 0.3), np.c_[u[:, :2] * 0.04 / np.linalg.norm(
+            u[:, :2], axis=1, keepdims=True), cube[:, 2] * 0.15]),
+        "capsule": (Capsule(0.04, 0.3), u * 0.04 + np.c_[0 * cube[:, :2], cube[:, 2] * 0.15]),
+        "sphere": (Sphere(0.07), u * 0.07),
+    }
+    for name, (shape, points) in shapes.items():
+        end_0, end_1, r = bounding_capsule(shape)
+        for point in points:
+            gap = kernels.native.segment_distance(end_0, end_1, point, point)
+            assert gap <= r + 1e-12, name
+    assert bounding_capsule(HalfSpace())[2] == np.inf
+
+
+@pytest.mark.parametrize("name,model", [("asimo", None), ("unitree_h1", "unitree_h1"),
+                                        ("unitree_g1", "unitree_g1")])
+def test_pair_bounds_never_exceed_drakes_distances(name, model):
+    """The capsule bound of every pair is below Drake's signed distance at random poses
+    (a pair the bound skips is certainly beyond the query distance)."""
+    from cclik_drake.paths import robots_dir
+
+    if model is not None and not robots_dir().is_dir():
+        pytest.skip(f"shared robots not found at {robots_dir()} (set CCLIK_ROBOTS_DIR)")
+    clik = make_constrained_clik(model_path=model, config=ConstrainedClikConfig(
+        method=MethodConfig(name="constrained_qp")))
+    robot, kin = clik.robot, clik.kinematics
+    lower = np.where(np.isfinite(robot.q_lower), robot.q_lower, -1.0)
+    upper = np.where(np.isfinite(robot.q_upper), robot.q_upper, 1.0)
+    context = kin.robot_diagram.CreateDefaultContext()
+    rng = np.random.default_rng(2)
+    slack, within = [], 0
+    for _ in range(60 if name == "asimo" else 15):
+        q = rng.uniform(lower, upper)
+        kin.set_positions(context, q)
+        exact = kin.all_distances(context)
+        bound = clik._pair_queries.bounds(kernels.native.body_poses(q, *kin._tree))
+        assert np.all(bound <= exact), (name, np.max(bound - exact))
+        slack.append(exact - bound)
+        within += int((bound < 0.06).sum())
+    finite = np.concatenate(slack)
+    assert within > 0 and np.isfinite(finite).mean() > 0.5  # the bounds are not all -inf
+
+
+@pytest.mark.parametrize("config", [{}, {"num_tasks": 8}])
+def test_one_pair_queries_equal_the_broad_phase_query(monkeypatch, config):
+    """step_query's one-pair queries and Drake's broad-phase query give the same step."""
+    from cclik_drake.systems import constrained_clik as module
+
+    one_by_one = make_constrained_clik(config=ConstrainedClikConfig(
+        method=MethodConfig(name="constrained_qp"), **config))
+    monkeypatch.setattr(module, "_MAX_SINGLE_PAIR_QUERIES", -1)  # always the broad phase
+    broad = make_constrained_clik(config=ConstrainedClikConfig(
+        method=MethodConfig(name="constrained_qp"), **config))
+    rng = np.random.default_rng(8)
+    close = 0
+    for q, qdot_prev, x_ref, x_dot_ref in _cases(one_by_one, rng, 16):
+        a = _step(one_by_one, q, qdot_prev, x_ref, x_dot_ref)
+        b = _step(broad, q, qdot_prev, x_ref, x_dot_ref)
+        for key in a:
+            if key != "counters":
+                np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
+        close += int((a["pair_distance"] < 0.06).sum())
+    assert close > 10

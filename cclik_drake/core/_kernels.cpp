@@ -13,6 +13,11 @@
 // - build_qp: the constrained_qp problem (core/constrained_qp.py: build_qp).
 // - solve_qp: DAQP (third_party/daqp, the C library the `daqp` package wraps) on a
 //   dense problem, as core/constrained_qp.py: solve_qp calls it.
+// - PairResultReader: Drake's SignedDistancePair results read without a Python loop (the
+//   distances of every checked pair and the close pairs' witness data).
+// - PairQueries: Drake's query of the close pairs, asking Drake's narrow phase only for
+//   the pairs whose bounding capsules come within the query distance.
+// - TaskPositions: the descriptor positions at q (what the monitors record).
 // - QpControllerStep: one whole constrained_qp controller update after Drake's
 //   signed-distance query (systems/constrained_clik.py: ConstrainedClik._update_qp, whose
 //   numpy path it mirrors): forward kinematics, task error, Jacobians and gradients, the
@@ -600,6 +605,389 @@ py::tuple solve_qp(const Array& H, const Array& f, const Array& A, const Array& 
   return py::make_tuple(x, exitflag);
 }
 
+// ---- lower bounds on pair distances ---------------------------------------------------------
+
+// The distance between segments [p0, p1] and [q0, q1] (the clamped closest points of the
+// two lines; a degenerate segment is a point).
+double segment_distance(const double* p0, const double* p1, const double* q0,
+                        const double* q1) {
+  constexpr double kTiny = 1e-18;
+  double d1[3], d2[3], r[3];
+  for (int i = 0; i < 3; ++i) {
+    d1[i] = p1[i] - p0[i];
+    d2[i] = q1[i] - q0[i];
+    r[i] = p0[i] - q0[i];
+  }
+  const auto dot = [](const double* x, const double* y) {
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
+  };
+  const auto clamp01 = [](double x) { return std::min(std::max(x, 0.0), 1.0); };
+  const double a = dot(d1, d1), e = dot(d2, d2), f = dot(d2, r);
+  double s = 0.0, t = 0.0;
+  if (a <= kTiny && e <= kTiny) {
+    // two points
+  } else if (a <= kTiny) {
+    t = clamp01(f / e);
+  } else {
+    const double c = dot(d1, r);
+    if (e <= kTiny) {
+      s = clamp01(-c / a);
+    } else {
+      const double b = dot(d1, d2), denominator = a * e - b * b;
+      s = denominator > 0.0 ? clamp01((b * f - c * e) / denominator) : 0.0;
+      t = (b * s + f) / e;
+      if (t < 0.0) {
+        t = 0.0;
+        s = clamp01(-c / a);
+      } else if (t > 1.0) {
+        t = 1.0;
+        s = clamp01((b - c) / a);
+      }
+    }
+  }
+  double gap = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    const double x = (p0[i] + s * d1[i]) - (q0[i] + t * d2[i]);
+    gap += x * x;
+  }
+  return std::sqrt(gap);
+}
+
+// ---- reading Drake's signed-distance results -------------------------------------------
+
+// The close pairs of one query: pair index, whether Drake's A is the model's B, Drake's
+// witness point on its A (in that geometry's frame), the normal from B to A (world) and
+// the distance -- what RobotKinematics.close_pairs reads in Python.
+struct ClosePairs {
+  std::vector<i64> active, swapped;
+  std::vector<double> p_ACa, nhat, distance;
+};
+
+// The data of a writable, C-contiguous float64 array of `size` entries (an output written
+// in place, e.g. a view of a Drake state; never a silent copy).
+double* writable(py::array& a, i64 size, const char* what) {
+  require(a.dtype().is(py::dtype::of<double>()) && a.writeable() &&
+              (a.flags() & py::array::c_style) && a.size() == size,
+          what);
+  return static_cast<double*>(a.mutable_data());
+}
+
+// Reads pydrake SignedDistancePair results (QueryObject.
+// ComputeSignedDistancePairwiseClosestPoints) through their Python attributes, without a
+// Python loop. Each result is matched to its checked pair by the GeometryId values of its
+// (id_A, id_B), in either order (hash(GeometryId) is its value; the Python caller checks
+// that before it uses the reader).
+class PairResultReader {
+ public:
+  // id_a, id_b (np,): the GeometryId values of each checked pair's sides A and B.
+  PairResultReader(const Index& id_a, const Index& id_b)
+      : id_A_("id_A"), id_B_("id_B"), distance_("distance"), p_ACa_("p_ACa"),
+        nhat_BA_W_("nhat_BA_W") {
+    require(id_a.size() == id_b.size(), "id_a, id_b: (np,)");
+    num_pairs_ = id_a.size();
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      const i64 a = id_a.data()[j], b = id_b.data()[j];
+      entries_.push_back({a, b, j, 0});
+      entries_.push_back({b, a, j, 1});
+    }
+    std::sort(entries_.begin(), entries_.end());
+  }
+
+  i64 num_pairs() const { return num_pairs_; }
+
+  // `distance` (np,) gets every pair's distance capped at `cap` (a pair missing from the
+  // results, i.e. culled, reads as `cap`); `close` (if given) the pairs closer than
+  // `jacobian_distance`, in result order. A result of an unchecked pair is skipped.
+  void read(const py::list& results, double jacobian_distance, double cap, double* distance,
+            ClosePairs* close) const {
+    std::fill(distance, distance + num_pairs_, cap);
+    if (close != nullptr) {
+      close->active.clear();
+      close->swapped.clear();
+      close->p_ACa.clear();
+      close->nhat.clear();
+      close->distance.clear();
+    }
+    for (const py::handle result : results) {
+      const i64 a = py::hash(result.attr(id_A_));
+      const i64 b = py::hash(result.attr(id_B_));
+      const auto found =
+          std::lower_bound(entries_.begin(), entries_.end(), Entry{a, b, -1, 0});
+      if (found == entries_.end() || found->a != a || found->b != b) continue;
+      const double d = result.attr(distance_).cast<double>();
+      distance[found->pair] = std::min(d, cap);
+      if (close == nullptr || !(d < jacobian_distance)) continue;
+      close->active.push_back(found->pair);
+      close->swapped.push_back(found->swapped);
+      close->distance.push_back(d);
+      append3(result.attr(p_ACa_), &close->p_ACa);
+      append3(result.attr(nhat_BA_W_), &close->nhat);
+    }
+  }
+
+  // (distance (np,), active, swapped, p_ACa (k, 3), nhat (k, 3), close distance (k,)),
+  // the close pairs in result order (for the tests and RobotKinematics.close_pairs).
+  py::tuple read_all(const py::list& results, double jacobian_distance, double cap) const {
+    Array distance(num_pairs_);
+    ClosePairs close;
+    read(results, jacobian_distance, cap, distance.mutable_data(), &close);
+    return to_tuple(distance, close);
+  }
+
+  // (distance, active, swapped, p_ACa (k, 3), nhat (k, 3), close distance (k,)).
+  static py::tuple to_tuple(const Array& distance, const ClosePairs& close) {
+    const py::ssize_t k = static_cast<py::ssize_t>(close.active.size());
+    Index active(k), swapped(k);
+    Array p_ACa(std::vector<py::ssize_t>{k, 3}), nhat(std::vector<py::ssize_t>{k, 3});
+    Array close_distance(k);
+    std::copy(close.active.begin(), close.active.end(), active.mutable_data());
+    std::copy(close.swapped.begin(), close.swapped.end(), swapped.mutable_data());
+    std::copy(close.p_ACa.begin(), close.p_ACa.end(), p_ACa.mutable_data());
+    std::copy(close.nhat.begin(), close.nhat.end(), nhat.mutable_data());
+    std::copy(close.distance.begin(), close.distance.end(), close_distance.mutable_data());
+    return py::make_tuple(distance, active, swapped, p_ACa, nhat, close_distance);
+  }
+
+  // Every pair's distance written into `out` (np,), capped at `cap` (what the monitors
+  // record), for results whose pairs are known: result i is of pair result_pair[i] (-1:
+  // unchecked), e.g. an unculled query, which lists the same pairs in the same order at
+  // every call (RobotKinematics._unculled_order); no GeometryId is read.
+  void distances_by_order(const py::list& results, const Index& result_pair, double cap,
+                          py::array out) const {
+    double* distance = writable(out, num_pairs_, "out: writable float64 (np,)");
+    require(result_pair.size() == static_cast<i64>(results.size()),
+            "result_pair: one pair index per result");
+    std::fill(distance, distance + num_pairs_, cap);
+    const i64* pair = result_pair.data();
+    i64 i = 0;
+    for (const py::handle result : results) {
+      const i64 j = pair[i++];
+      if (j < 0) continue;
+      require(j < num_pairs_, "result_pair: out of range");
+      distance[j] = std::min(result.attr(distance_).cast<double>(), cap);
+    }
+  }
+
+  // A SignedDistancePair 3-vector attribute appended to `out`.
+  static void append3(const py::handle vector, std::vector<double>* out) {
+    const Array v = py::cast<Array>(vector);
+    require(v.size() == 3, "SignedDistancePair vector: 3 entries");
+    out->insert(out->end(), v.data(), v.data() + 3);
+  }
+
+ private:
+  struct Entry {
+    i64 a, b, pair, swapped;
+    bool operator<(const Entry& other) const {
+      return a < other.a || (a == other.a && b < other.b);
+    }
+  };
+
+  i64 num_pairs_ = 0;
+  std::vector<Entry> entries_;
+  py::str id_A_, id_B_, distance_, p_ACa_, nhat_BA_W_;
+};
+
+// ---- Drake's query of the close pairs ----------------------------------------------------
+
+// Finds the checked pairs closer than a query distance with Drake's narrow phase only
+// where it is needed: each pair side has a capsule that contains its geometry (a segment
+// between two points of the geometry's frame, swept by a sphere); a pair whose capsules
+// are farther apart than the query distance is certainly beyond it and is not queried.
+// The others are queried one by one (QueryObject.ComputeSignedDistancePairClosestPoints,
+// the narrow phase of the broad-phase query, so the same numbers), or, when there are
+// more than max_single_queries of them, all at once by Drake's broad phase
+// (ComputeSignedDistancePairwiseClosestPoints(query distance)), whichever is faster.
+class PairQueries {
+ public:
+  // id_a, id_b: each checked pair's pydrake GeometryIds (hash(GeometryId) is its value);
+  // per pair side (np sides A, then np sides B): side_body (2 np,) the body of the
+  // geometry (in body_poses' order), side_X_BG (2 np, 4, 4) its pose in that body, ends
+  // (2 np, 2, 3) its capsule's segment in the geometry frame, radius (2 np,) (inf: no
+  // bound, always queried).
+  PairQueries(const py::list& id_a, const py::list& id_b, const Index& side_body,
+              const Array& side_X_BG, const Array& ends, const Array& radius,
+              i64 max_single_queries)
+      : side_body_(copy_of(side_body)), side_X_BG_(copy_of(side_X_BG)), ends_(copy_of(ends)),
+        radius_(copy_of(radius)), max_single_queries_(max_single_queries),
+        reader_(ids_of(id_a), ids_of(id_b)) {
+    num_pairs_ = static_cast<i64>(id_a.size());
+    require(static_cast<i64>(id_b.size()) == num_pairs_, "id_a, id_b: one GeometryId per pair");
+    require(side_body_.size() == 2 * num_pairs_ && side_X_BG_.size() == 32 * num_pairs_ &&
+                ends_.size() == 12 * num_pairs_ && radius_.size() == 2 * num_pairs_,
+            "side_body, radius (2 np,); side_X_BG (2 np, 4, 4); ends (2 np, 2, 3)");
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      ids_a_.push_back(py::reinterpret_borrow<py::object>(id_a[j]));
+      ids_b_.push_back(py::reinterpret_borrow<py::object>(id_b[j]));
+      id_a_value_.push_back(py::hash(ids_a_.back()));
+    }
+    single_swapped_.assign(num_pairs_, -1);
+  }
+
+  i64 num_pairs() const { return num_pairs_; }
+
+  // A lower bound on pair j's signed distance at the body poses X (nb 4x4, row-major):
+  // the distance of its capsules' segments less their radii, less 1e-9 m for rounding.
+  double bound(i64 j, const double* X, i64 nb) const {
+    double ends[2][2][3];
+    double radius = 0.0;
+    for (int side = 0; side < 2; ++side) {
+      const i64 s = side == 0 ? j : num_pairs_ + j;
+      radius += radius_.data()[s];
+      const i64 body = side_body_.data()[s];
+      require(body >= 0 && body < nb, "side_body: body index out of range");
+      const double* X_WB = X + 16 * body;
+      const double* X_BG = side_X_BG_.data() + 16 * s;
+      double X_WG[16];
+      for (int r = 0; r < 4; ++r) {
+        for (int c = 0; c < 4; ++c) {
+          double sum = 0.0;
+          for (int l = 0; l < 4; ++l) sum += X_WB[4 * r + l] * X_BG[4 * l + c];
+          X_WG[4 * r + c] = sum;
+        }
+      }
+      for (int e = 0; e < 2; ++e) {
+        transform(X_WG, ends_.data() + 6 * s + 3 * e, 1.0, ends[side][e]);
+      }
+    }
+    if (!std::isfinite(radius)) return -kInf;
+    return segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
+  }
+
+  // Every pair's bound (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
+  Array bounds(const Array& X_WB) const {
+    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
+            "X_WB: (nb, 4, 4)");
+    Array out(num_pairs_);
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      out.mutable_data()[j] = bound(j, X_WB.data(), X_WB.shape(0));
+    }
+    return out;
+  }
+
+  // Drake's query on `query` (the QueryObject at the body poses X): `distance` (np,) gets
+  // every pair's distance capped at query_distance (a pair beyond it reads as
+  // query_distance), `close` the pairs closer than jacobian_distance (as
+  // PairResultReader::read gives them).
+  void query(const double* X, i64 nb, const py::object& query, double jacobian_distance,
+             double query_distance, double* distance, ClosePairs* close) {
+    candidates_.clear();
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      if (bound(j, X, nb) < query_distance) candidates_.push_back(j);
+    }
+    if (static_cast<i64>(candidates_.size()) > max_single_queries_) {
+      const py::list results = query.attr(pairwise_)(query_distance);
+      reader_.read(results, jacobian_distance, query_distance, distance, close);
+      return;
+    }
+    std::fill(distance, distance + num_pairs_, query_distance);
+    close->active.clear();
+    close->swapped.clear();
+    close->p_ACa.clear();
+    close->nhat.clear();
+    close->distance.clear();
+    const py::object single = query.attr(single_);
+    for (const i64 j : candidates_) {
+      const py::object result = single(ids_a_[j], ids_b_[j]);
+      // Drake orders a result's two geometries by id, the same way at every call:
+      // whether its A is the pair's B is read once per pair.
+      if (single_swapped_[j] < 0) {
+        single_swapped_[j] = py::hash(result.attr(id_A_)) != id_a_value_[j];
+      }
+      const double d = result.attr(distance_).cast<double>();
+      distance[j] = std::min(d, query_distance);
+      if (!(d < jacobian_distance)) continue;
+      close->active.push_back(j);
+      close->swapped.push_back(single_swapped_[j]);
+      close->distance.push_back(d);
+      PairResultReader::append3(result.attr(p_ACa_), &close->p_ACa);
+      PairResultReader::append3(result.attr(nhat_BA_W_), &close->nhat);
+    }
+  }
+
+  // query() at the body poses X_WB (nb, 4, 4): (distance (np,), active, swapped, p_ACa
+  // (k, 3), nhat (k, 3), close distance (k,)) (for the tests).
+  py::tuple query_all(const Array& X_WB, const py::object& query, double jacobian_distance,
+                      double query_distance) {
+    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
+            "X_WB: (nb, 4, 4)");
+    Array distance(num_pairs_);
+    ClosePairs close;
+    this->query(X_WB.data(), X_WB.shape(0), query, jacobian_distance, query_distance,
+                distance.mutable_data(), &close);
+    return PairResultReader::to_tuple(distance, close);
+  }
+
+ private:
+  static Index ids_of(const py::list& ids) {
+    Index out(static_cast<py::ssize_t>(ids.size()));
+    for (size_t j = 0; j < ids.size(); ++j) out.mutable_data()[j] = py::hash(ids[j]);
+    return out;
+  }
+
+  Index side_body_;
+  Array side_X_BG_, ends_, radius_;
+  i64 max_single_queries_ = 0, num_pairs_ = 0;
+  PairResultReader reader_;
+  std::vector<py::object> ids_a_, ids_b_;
+  std::vector<i64> id_a_value_, single_swapped_, candidates_;
+  py::str pairwise_{"ComputeSignedDistancePairwiseClosestPoints"},
+      single_{"ComputeSignedDistancePairClosestPoints"}, id_A_{"id_A"},
+      distance_{"distance"}, p_ACa_{"p_ACa"}, nhat_BA_W_{"nhat_BA_W"};
+};
+
+// ---- descriptor positions of a joint configuration ---------------------------------------
+
+// The world positions of the task descriptors (RobotKinematics.task_positions) by the
+// forward kinematics of body_poses, for the monitors that record them at every step.
+class TaskPositions {
+ public:
+  // The tables of body_poses; task_body (nt,) and task_p_BF (nt, 3): each descriptor's
+  // body and its position in that body's frame.
+  TaskPositions(const Index& order, const Index& parent, const Array& X_PF, const Array& X_MC,
+                const Index& kind, const Index& q_index, const Array& axis,
+                const Index& task_body, const Array& task_p_BF)
+      : order_(copy_of(order)), parent_(copy_of(parent)), X_PF_(copy_of(X_PF)),
+        X_MC_(copy_of(X_MC)), kind_(copy_of(kind)), q_index_(copy_of(q_index)),
+        axis_(copy_of(axis)), task_body_(copy_of(task_body)), task_p_BF_(copy_of(task_p_BF)) {
+    tree_ = tree_view(order_, parent_, X_PF_, X_MC_, kind_, q_index_, axis_);
+    nt_ = task_body_.size();
+    require(task_p_BF_.size() == 3 * nt_, "task_p_BF: (nt, 3)");
+    for (i64 t = 0; t < nt_; ++t) {
+      require(task_body_.data()[t] >= 0 && task_body_.data()[t] < tree_.nb,
+              "task_body: body index out of range");
+    }
+    num_q_ = 0;
+    for (i64 b = 0; b < tree_.nb; ++b) {
+      if (tree_.kind[b] != 0) num_q_ = std::max(num_q_, tree_.q_index[b] + 1);
+    }
+    check_tree(tree_, num_q_);
+    X_.resize(16 * tree_.nb);
+  }
+
+  // The descriptor positions (3 nt,) at q (at least the tree's positions) into `out`.
+  void positions_into(const Array& q, py::array out) {
+    require(q.size() >= num_q_, "q: the model's joint positions");
+    double* p = writable(out, 3 * nt_, "out: writable float64 (3 nt,)");
+    forward_kinematics(tree_, q.data(), X_.data());
+    for (i64 t = 0; t < nt_; ++t) {
+      transform(X_.data() + 16 * task_body_.data()[t], task_p_BF_.data() + 3 * t, 1.0,
+                p + 3 * t);
+    }
+  }
+
+ private:
+  Index order_, parent_;
+  Array X_PF_, X_MC_;
+  Index kind_, q_index_;
+  Array axis_;
+  Index task_body_;
+  Array task_p_BF_;
+  JointTree tree_;
+  i64 nt_ = 0, num_q_ = 0;
+  std::vector<double> X_;
+};
+
 // ---- the whole constrained_qp update --------------------------------------------------------
 
 // Flags of QpControllerStep::step.
@@ -659,19 +1047,62 @@ class QpControllerStep {
   py::tuple step(const Array& q, const Array& qdot_prev, const Array& x_ref,
                  const Array& x_dot_ref, const Index& active, const Index& swapped,
                  const Array& p_ACa, const Array& nhat, const Array& distance) {
-    const i64 n = n_, nt = axes_.nt, m = 3 * nt;
-    require(q.size() == n && qdot_prev.size() == n, "q, qdot_prev: (n,)");
-    require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
+    check_inputs(q, qdot_prev, x_ref, x_dot_ref);
     const i64 k = active.size();
     require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
                 nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
-    // The close pairs in pair-index order (as RobotKinematics sorts them).
-    order_k_.resize(k);
-    std::iota(order_k_.begin(), order_k_.end(), i64{0});
-    const i64* act = active.data();
+    pack_close_pairs(k, active.data(), swapped.data(), p_ACa.data(), nhat.data(),
+                     distance.data());
+    Array q_next(n_), qdot(n_), error(3 * axes_.nt);
+    forward_kinematics(tree_, q.data(), X_.data());
+    const int flags = update(q.data(), qdot_prev.data(), x_ref.data(), x_dot_ref.data(), k,
+                             q_next.mutable_data(), qdot.mutable_data(), error.mutable_data());
+    return py::make_tuple(q_next, qdot, error, flags);
+  }
+
+  // The same update with Drake's query made here, on `query` (the scene graph's
+  // QueryObject at q), by `pairs` (PairQueries::query), written in place into q_next,
+  // qdot (n,), error (3 nt,) and distance (np,: every pair's distance, a pair beyond
+  // query_distance reading as query_distance), e.g. views of the controller's next
+  // state. Returns the flags.
+  int step_query(const Array& q, const Array& qdot_prev, const Array& x_ref,
+                 const Array& x_dot_ref, const py::object& query, PairQueries& pairs,
+                 double jacobian_distance, double query_distance, py::array q_next,
+                 py::array qdot, py::array error, py::array distance) {
+    check_inputs(q, qdot_prev, x_ref, x_dot_ref);
+    require(pairs.num_pairs() == axes_.num_pairs, "pairs: the model's checked pairs");
+    double* q_next_out = writable(q_next, n_, "q_next: writable float64 (n,)");
+    double* qdot_out = writable(qdot, n_, "qdot: writable float64 (n,)");
+    double* error_out = writable(error, 3 * axes_.nt, "error: writable float64 (3 nt,)");
+    double* distance_out = writable(distance, axes_.num_pairs,
+                                    "distance: writable float64 (np,)");
+    forward_kinematics(tree_, q.data(), X_.data());
+    pairs.query(X_.data(), tree_.nb, query, jacobian_distance, query_distance, distance_out,
+                &close_);
+    const i64 k = close_.active.size();
+    pack_close_pairs(k, close_.active.data(), close_.swapped.data(), close_.p_ACa.data(),
+                     close_.nhat.data(), close_.distance.data());
+    return update(q.data(), qdot_prev.data(), x_ref.data(), x_dot_ref.data(), k, q_next_out,
+                  qdot_out, error_out);
+  }
+
+ private:
+  void check_inputs(const Array& q, const Array& qdot_prev, const Array& x_ref,
+                    const Array& x_dot_ref) const {
+    require(q.size() == n_ && qdot_prev.size() == n_, "q, qdot_prev: (n,)");
+    require(x_ref.size() == 3 * axes_.nt && x_dot_ref.size() == 3 * axes_.nt,
+            "x_ref, x_dot_ref: (3 nt,)");
+  }
+
+  // The k close pairs into the work arrays, in pair-index order (as RobotKinematics sorts
+  // them; the order of the collision rows decides DAQP's exact iterates).
+  void pack_close_pairs(i64 k, const i64* act, const i64* swapped, const double* p_ACa,
+                        const double* nhat, const double* distance) {
     for (i64 i = 0; i < k; ++i) {
       require(act[i] >= 0 && act[i] < axes_.num_pairs, "active: out of range");
     }
+    order_k_.resize(k);
+    std::iota(order_k_.begin(), order_k_.end(), i64{0});
     std::stable_sort(order_k_.begin(), order_k_.end(),
                      [act](i64 x, i64 y) { return act[x] < act[y]; });
     active_k_.resize(k);
@@ -682,26 +1113,27 @@ class QpControllerStep {
     for (i64 i = 0; i < k; ++i) {
       const i64 s = order_k_[i];
       active_k_[i] = act[s];
-      swapped_k_[i] = swapped.data()[s];
-      distance_k_[i] = distance.data()[s];
+      swapped_k_[i] = swapped[s];
+      distance_k_[i] = distance[s];
       for (int c = 0; c < 3; ++c) {
-        p_ACa_k_[3 * i + c] = p_ACa.data()[3 * s + c];
-        nhat_k_[3 * i + c] = nhat.data()[3 * s + c];
+        p_ACa_k_[3 * i + c] = p_ACa[3 * s + c];
+        nhat_k_[3 * i + c] = nhat[3 * s + c];
       }
     }
-    const double* qd = q.data();
-    forward_kinematics(tree_, qd, X_.data());
+  }
+
+  // The update of the k packed close pairs, into q_next, qdot (n,) and error (3 nt,)
+  // (the body poses X_ of q are computed).
+  int update(const double* qd, const double* qdot_prev, const double* xr, const double* xv,
+             i64 k, double* q_next, double* qdot, double* error) {
+    const i64 n = n_, nt = axes_.nt, m = 3 * nt;
     world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
                           p_ACa_k_.data(), nhat_k_.data(), distance_k_.data(), kin_);
     // Task error and command v = ẋ_r + K e; a descriptor with a non-finite reference
     // position is held (no error, no feed-forward), one with a non-finite velocity alone
     // loses its feed-forward.
     int flags = 0;
-    Array error_out(m);
-    double* error = error_out.mutable_data();
     v_.resize(m);
-    const double* xr = x_ref.data();
-    const double* xv = x_dot_ref.data();
     for (i64 t = 0; t < nt; ++t) {
       bool position_ok = true, velocity_ok = true;
       for (int c = 0; c < 3; ++c) {
@@ -718,7 +1150,7 @@ class QpControllerStep {
     }
     const double* qdot_max = qdot_max_.size() == 0 ? nullptr : qdot_max_.data();
     const bool ok = build_qp_into(m, n, kin_.J_task.data(), v_.data(), qd, q_min_.data(),
-                                  q_max_.data(), q_nominal_.data(), qdot_prev.data(),
+                                  q_max_.data(), q_nominal_.data(), qdot_prev,
                                   qdot_max, k, distance_k_.data(), kin_.gradient.data(),
                                   params_, qp_);
     qdot_.assign(n, 0.0);
@@ -747,9 +1179,6 @@ class QpControllerStep {
       }
     }
     // Speed clip, q ← q + Δt q̇, clamp to the limits (controller_base._finish_bounded_step).
-    Array q_next_out(n), qdot_out(n);
-    double* q_next = q_next_out.mutable_data();
-    double* qdot = qdot_out.mutable_data();
     const double dt = params_.dt;
     bool clamped = false;
     for (i64 i = 0; i < n; ++i) {
@@ -763,10 +1192,9 @@ class QpControllerStep {
       qdot[i] = (held - qd[i]) / dt;
     }
     if (clamped) flags |= kClamped;
-    return py::make_tuple(q_next_out, qdot_out, error_out, flags);
+    return flags;
   }
 
- private:
   Index order_, parent_;
   Array X_PF_, X_MC_;
   Index kind_, q_index_;
@@ -784,6 +1212,7 @@ class QpControllerStep {
   std::vector<double> X_, v_, qdot_, lam_, p_ACa_k_, nhat_k_, distance_k_;
   std::vector<i64> order_k_, active_k_, swapped_k_;
   std::vector<int> sense_;
+  ClosePairs close_;
   WorldKinematics kin_;
   QpMatrices qp_;
 };
@@ -796,6 +1225,12 @@ PYBIND11_MODULE(_kernels, module) {
   module.def("build_qp", &build_qp);
   module.def("body_poses", &body_poses);
   module.def("solve_qp", &solve_qp);
+  module.def("segment_distance", [](const Array& p0, const Array& p1, const Array& q0,
+                                    const Array& q1) {
+    require(p0.size() == 3 && p1.size() == 3 && q0.size() == 3 && q1.size() == 3,
+            "segment_distance: 3-vectors");
+    return segment_distance(p0.data(), p1.data(), q0.data(), q1.data());
+  });
   module.attr("CLAMPED") = kClamped;
   module.attr("FAILED") = kFailed;
   module.attr("NON_FINITE_STEP") = kNonFiniteStep;
@@ -807,5 +1242,19 @@ PYBIND11_MODULE(_kernels, module) {
                     const Array&, const Array&, const Array&, const Array&, double, double,
                     double, double, double, double, double, double, double, double, double,
                     double, double>())
-      .def("step", &QpControllerStep::step);
+      .def("step", &QpControllerStep::step)
+      .def("step_query", &QpControllerStep::step_query);
+  py::class_<PairQueries>(module, "PairQueries")
+      .def(py::init<const py::list&, const py::list&, const Index&, const Array&,
+                    const Array&, const Array&, i64>())
+      .def("bounds", &PairQueries::bounds)
+      .def("query", &PairQueries::query_all);
+  py::class_<PairResultReader>(module, "PairResultReader")
+      .def(py::init<const Index&, const Index&>())
+      .def("read", &PairResultReader::read_all)
+      .def("distances_by_order", &PairResultReader::distances_by_order);
+  py::class_<TaskPositions>(module, "TaskPositions")
+      .def(py::init<const Index&, const Index&, const Array&, const Array&, const Index&,
+                    const Index&, const Array&, const Index&, const Array&>())
+      .def("positions_into", &TaskPositions::positions_into);
 }

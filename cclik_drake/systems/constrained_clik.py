@@ -109,6 +109,14 @@ def _redirect_targets(robot: RobotModel, task_names: Sequence[str]) -> list[list
     return targets
 
 
+_MAX_SINGLE_PAIR_QUERIES = 16
+"""Above this many pairs whose bounding capsules come within the query distance, the
+compiled step asks Drake's broad phase for all close pairs at once instead of querying
+them one by one (the results are the same; only the speed differs: about 2 µs per
+one-pair query against about 25 µs of broad phase plus 2-3 µs per result, measured on
+the bundled humanoid)."""
+
+
 class ConstrainedClik(JointPositionController):
     """Constrained closed-loop inverse kinematics controller.
 
@@ -295,7 +303,8 @@ class ConstrainedClik(JointPositionController):
         ``QpControllerStep``), or None without the kernels (or for a joint type they do
         not cover)."""
         tables = self._kin.native_tables()
-        if tables is None:
+        self._pair_queries = self._kin.pair_queries(_MAX_SINGLE_PAIR_QUERIES)
+        if tables is None or self._pair_queries is None:
             return None
         tree, axes = tables
         c = self._method.constrained_qp
@@ -322,12 +331,15 @@ class ConstrainedClik(JointPositionController):
             x_dot_ref = self._reference_velocity.Eval(context)
         else:
             q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
-        distance, active, swapped, p_ACa, nhat, close = self._kin.close_pairs(
-            robot_context, jacobian_distance=self._jacobian_distance,
-            max_distance=self._query_distance)
-        q_next, qdot, error, flags = self._native_step.step(
-            q, discrete.value(self._qdot_index), x_ref, x_dot_ref, active, swapped, p_ACa,
-            nhat, close)
+        # Drake's query made, read and used in one call that writes the next state in place.
+        out = state.get_mutable_discrete_state()
+        flags = self._native_step.step_query(
+            q, discrete.value(self._qdot_index), x_ref, x_dot_ref,
+            self._kin.query_object(robot_context), self._pair_queries,
+            self._jacobian_distance, self._query_distance,
+            out.get_mutable_value(self._q_index), out.get_mutable_value(self._qdot_index),
+            out.get_mutable_value(self._error_index),
+            out.get_mutable_value(self._distance_index))
         if flags:
             if flags & kernels.native.NON_FINITE_REFERENCE:
                 self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
@@ -337,14 +349,9 @@ class ConstrainedClik(JointPositionController):
             if flags & kernels.native.CLAMPED:
                 self._log.debug("joint clamp at t=%.4f", context.get_time())
         counters = discrete.value(self._counters_index)
-        out = state.get_mutable_discrete_state()
         out.set_value(self._counters_index, np.array((
             counters[0] + 1.0, counters[1] + bool(flags & kernels.native.CLAMPED),
             counters[2] + bool(flags & kernels.native.FAILED), time.perf_counter() - started)))
-        out.set_value(self._q_index, q_next)
-        out.set_value(self._qdot_index, qdot)
-        out.set_value(self._error_index, error)
-        out.set_value(self._distance_index, np.minimum(distance, self._query_distance))
 
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule

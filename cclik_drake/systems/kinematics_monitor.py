@@ -63,8 +63,12 @@ class KinematicsMonitor(LeafSystem):
             prerequisites_of_calc={self._context_cache.ticket()},
         )
         nt = len(self._kin.task_names)
-        self.DeclareVectorOutputPort("task_position", 3 * nt, self._calc_task_position,
-                                     prerequisites_of_calc={self._context_cache.ticket()})
+        # With the compiled kernels the descriptor positions come from q alone.
+        self._task_kernel = self._kin.task_position_kernel
+        self.DeclareVectorOutputPort(
+            "task_position", 3 * nt, self._calc_task_position,
+            prerequisites_of_calc={self._input.ticket() if self._task_kernel is not None
+                                   else self._context_cache.ticket()})
         self.DeclareVectorOutputPort("pair_distance", self._kin.num_pairs,
                                      self._calc_pair_distance,
                                      prerequisites_of_calc={self._distance_cache.ticket()})
@@ -86,6 +90,10 @@ class KinematicsMonitor(LeafSystem):
         value.set_value(self._kin.all_distances(robot_context))
 
     def _calc_task_position(self, context: Context, output: BasicVector) -> None:
+        if self._task_kernel is not None:
+            self._task_kernel.positions_into(self._input.Eval(context),
+                                             output.get_mutable_value())
+            return
         robot_context = self._context_cache.Eval(context)
         output.SetFromVector(self._kin.task_positions(robot_context).reshape(-1))
 

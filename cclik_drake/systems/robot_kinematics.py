@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
 from pydrake.multibody.tree import (
     JacobianWrtVariable,
     PrismaticJoint,
@@ -166,6 +167,38 @@ class RobotKinematics:
         # so an unculled query lists the same pairs in the same order every time: the
         # result index -> pair map is read once (see _unculled_order).
         self._unculled: tuple[int, np.ndarray, np.ndarray] | None = None
+        # Compiled readers (core/_kernels.cpp): Drake's results read without a Python
+        # loop, and the descriptor positions at q. The reader matches results by
+        # GeometryId value, which pydrake's hash of a GeometryId is (checked here).
+        self.result_reader = None
+        self.task_position_kernel = None
+        if kernels.native is not None:
+            ids = [(pair.geometry_id_a, pair.geometry_id_b) for pair in robot.collision_pairs]
+            if all(hash(g) == g.get_value() for pair in ids for g in pair):
+                values = np.array([[a.get_value(), b.get_value()] for a, b in ids],
+                                  dtype=np.int64).reshape(-1, 2)
+                self.result_reader = kernels.native.PairResultReader(
+                    np.ascontiguousarray(values[:, 0]), np.ascontiguousarray(values[:, 1]))
+            if self._tree is not None:
+                self.task_position_kernel = kernels.native.TaskPositions(
+                    *self._tree, self._task_body_i64, np.ascontiguousarray(task_p_BF))
+
+    def pair_queries(self, max_single_queries: int):
+        """The compiled query of the close pairs (``core/_kernels.cpp``: ``PairQueries``),
+        with each pair side's bounding capsule (:func:`bounding_capsule`); None without the
+        kernels or their forward kinematics."""
+        if self.result_reader is None or self._tree is None:
+            return None
+        inspector = self._scene_graph.model_inspector()
+        pairs = self.robot.collision_pairs
+        ids_a = [pair.geometry_id_a for pair in pairs]
+        ids_b = [pair.geometry_id_b for pair in pairs]
+        capsules = [bounding_capsule(inspector.GetShape(g)) for g in ids_a + ids_b]
+        ends = np.array([[c[0], c[1]] for c in capsules], dtype=float).reshape(-1, 2, 3)
+        radius = np.array([c[2] for c in capsules], dtype=float)
+        return kernels.native.PairQueries(ids_a, ids_b, self._side_plant_body_i64,
+                                          np.ascontiguousarray(self._side_X_BG), ends,
+                                          radius, int(max_single_queries))
 
     def _body_frame_of(self, inspector, geometry_id):
         """Body frame a geometry is attached to, or None for the world (a fixed obstacle)."""
@@ -194,6 +227,11 @@ class RobotKinematics:
     def task_positions(self, root_context: Context) -> np.ndarray:
         """(nt, 3) world positions of the task descriptors [m]."""
         plant_context = self.plant_context(root_context)
+        if self.task_position_kernel is not None:
+            p_W = np.empty(3 * len(self._task_frames))
+            self.task_position_kernel.positions_into(
+                self.robot.plant.GetPositions(plant_context), p_W)
+            return p_W.reshape(-1, 3)
         if kernels.native is not None and self._tree is not None:
             X_WB = self._world_poses(plant_context)[self._task_body]
             return (X_WB[:, :3, :3] @ self._task_p_BF[:, :, None])[:, :, 0] + X_WB[:, :3, 3]
@@ -314,8 +352,12 @@ class RobotKinematics:
 
     def all_distances(self, root_context: Context) -> np.ndarray:
         """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
-        results = self._query_results(root_context, np.inf)
+        results = self.query_results(root_context, np.inf)
         index, _ = self._unculled_order(results)
+        if self.result_reader is not None:
+            distance = np.empty(self.num_pairs)
+            self.result_reader.distances_by_order(results, index, np.inf, distance)
+            return distance
         d = np.fromiter((result.distance for result in results), dtype=float,
                         count=len(results))
         distance = np.full(self.num_pairs, np.inf)
@@ -323,7 +365,13 @@ class RobotKinematics:
         distance[index[known]] = d[known]
         return distance
 
-    def _query_results(self, root_context: Context, max_distance: float) -> list:
+    def query_object(self, root_context: Context):
+        """The scene graph's ``QueryObject`` at the positions of ``root_context``."""
+        return self._query_port.Eval(self._scene_graph.GetMyContextFromRoot(root_context))
+
+    def query_results(self, root_context: Context, max_distance: float) -> list:
+        """Drake's ``ComputeSignedDistancePairwiseClosestPoints(max_distance)`` at the
+        positions of ``root_context`` (a list of ``SignedDistancePair``)."""
         sg_context = self._scene_graph.GetMyContextFromRoot(root_context)
         query = self._query_port.Eval(sg_context)
         return query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
@@ -343,7 +391,7 @@ class RobotKinematics:
     def _close_results(self, root_context: Context, jacobian_distance: float,
                        max_distance: float) -> tuple[np.ndarray, list[tuple]]:
         """All distances (inf beyond ``max_distance``) and the close results, by pair."""
-        results = self._query_results(root_context, max_distance)
+        results = self.query_results(root_context, max_distance)
         distance = np.full(self.num_pairs, np.inf)
         close: list[tuple] = []
         if max_distance == np.inf:
@@ -482,6 +530,47 @@ class RobotKinematics:
         gradient = (nhat_BA_W[:, None, :] @ (J_a - J_b))[:, 0, :]  # (k, n)
         return PairDistances(distance=distance, active=active, p_WCa=p_WC[:k], p_WCb=p_WC[k:],
                              nhat_BA_W=nhat_BA_W, J_a=J_a, J_b=J_b, gradient=gradient)
+
+
+def bounding_capsule(shape) -> tuple[np.ndarray, np.ndarray, float]:
+    """A capsule that contains ``shape``, in its geometry frame: ``(end_0, end_1, radius)``,
+    the segment between two points swept by a sphere of that radius (inf for a shape
+    with no bound here: a half space, or a mesh whose convex hull Drake cannot give).
+
+    Sphere: its centre. Capsule: itself. Cylinder: its axis and radius. Box: its longest
+    axis, the half-diagonal of the other two sides as radius. Ellipsoid: its longest
+    semi-axis, the second longest as radius. Mesh or convex: the principal axis of its
+    convex hull's vertices through their centroid, spanning their projections, with the
+    largest distance of a vertex from that axis as radius (the hull is the convex hull of
+    its vertices, all within the capsule, which is convex).
+    """
+    origin = np.zeros(3)
+    if isinstance(shape, Sphere):
+        return origin, origin, shape.radius()
+    if isinstance(shape, Capsule | Cylinder):
+        half = np.array([0.0, 0.0, shape.length() / 2.0])
+        return -half, half, shape.radius()
+    if isinstance(shape, Box | Ellipsoid):
+        half = (np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
+                if isinstance(shape, Box) else np.array([shape.a(), shape.b(), shape.c()]))
+        longest = int(np.argmax(half))
+        others = np.delete(half, longest)
+        radius = float(np.hypot(*others)) if isinstance(shape, Box) else float(others.max())
+        tip = np.eye(3)[longest] * half[longest]
+        return -tip, tip, radius
+    if isinstance(shape, Mesh | Convex):
+        try:
+            hull = shape.GetConvexHull()
+            vertices = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+        except Exception:  # noqa: BLE001 - Drake could not read the file: no bound
+            return origin, origin, np.inf
+        centroid = vertices.mean(axis=0)
+        axis = np.linalg.svd(vertices - centroid, full_matrices=False)[2][0]
+        t = (vertices - centroid) @ axis
+        off = vertices - centroid - t[:, None] * axis
+        return (centroid + t.min() * axis, centroid + t.max() * axis,
+                float(np.linalg.norm(off, axis=1).max()))
+    return origin, origin, np.inf
 
 
 def _point_jacobians(J_WB: np.ndarray, r: np.ndarray) -> np.ndarray:
