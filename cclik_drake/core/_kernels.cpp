@@ -18,6 +18,7 @@
 // - PairQueries: Drake's query of the close pairs, asking Drake's narrow phase only for
 //   the pairs whose bounding capsules come within the query distance.
 // - TaskPositions: the descriptor positions at q (what the monitors record).
+// - sosfilt: the second-order-sections filter of motion/filtering.py.
 // - QpControllerStep: one whole constrained_qp controller update after Drake's
 //   signed-distance query (systems/constrained_clik.py: ConstrainedClik._update_qp, whose
 //   numpy path it mirrors): forward kinematics, task error, Jacobians and gradients, the
@@ -936,6 +937,37 @@ class PairQueries {
       distance_{"distance"}, p_ACa_{"p_ACa"}, nhat_BA_W_{"nhat_BA_W"};
 };
 
+// ---- the low-pass filter of the motion samples ---------------------------------------------
+
+// The cascade of second-order sections sos (S, 6) along axis 0 of x (N, C) from the
+// states zi (S, 2, C), in direct form II transposed (motion/filtering.py: _sosfilt, whose
+// numpy loop it replaces; the same operations in the same order).
+Array sosfilt(const Array& sos, const Array& x, const Array& zi) {
+  require(sos.ndim() == 2 && sos.shape(1) == 6, "sos: (S, 6)");
+  require(x.ndim() == 2, "x: (N, C)");
+  const i64 S = sos.shape(0), N = x.shape(0), C = x.shape(1);
+  require(zi.ndim() == 3 && zi.shape(0) == S && zi.shape(1) == 2 && zi.shape(2) == C,
+          "zi: (S, 2, C)");
+  Array out({N, C});
+  double* y = out.mutable_data();
+  std::copy(x.data(), x.data() + N * C, y);
+  for (i64 s = 0; s < S; ++s) {
+    const double* c = sos.data() + 6 * s;
+    const double b0 = c[0], b1 = c[1], b2 = c[2], a1 = c[4], a2 = c[5];
+    for (i64 ch = 0; ch < C; ++ch) {
+      double z0 = zi.data()[(2 * s) * C + ch], z1 = zi.data()[(2 * s + 1) * C + ch];
+      for (i64 n = 0; n < N; ++n) {
+        const double xn = y[n * C + ch];
+        const double yn = b0 * xn + z0;
+        z0 = b1 * xn - a1 * yn + z1;
+        z1 = b2 * xn - a2 * yn;
+        y[n * C + ch] = yn;
+      }
+    }
+  }
+  return out;
+}
+
 // ---- descriptor positions of a joint configuration ---------------------------------------
 
 // The world positions of the task descriptors (RobotKinematics.task_positions) by the
@@ -1225,6 +1257,7 @@ PYBIND11_MODULE(_kernels, module) {
   module.def("build_qp", &build_qp);
   module.def("body_poses", &body_poses);
   module.def("solve_qp", &solve_qp);
+  module.def("sosfilt", &sosfilt);
   module.def("segment_distance", [](const Array& p0, const Array& p1, const Array& q0,
                                     const Array& q1) {
     require(p0.size() == 3 && p1.size() == 3 && q0.size() == 3 && q1.size() == 3,

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from cclik_drake.core import kernels
 from cclik_drake.exceptions import ConfigError
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "butterworth_sections", "lowpass_zero_phase", "sosfiltfilt"]
@@ -119,7 +120,16 @@ def _steady_state(sos: np.ndarray) -> np.ndarray:
 
 
 def _sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
-    """The cascade along axis 0 of (N, C) ``x`` from states ``zi`` (sections, 2, C)."""
+    """The cascade along axis 0 of (N, C) ``x`` from states ``zi`` (sections, 2, C); the
+    compiled kernel when it is built (the same operations), else :func:`_sosfilt_numpy`."""
+    if kernels.native is not None:
+        return kernels.native.sosfilt(np.ascontiguousarray(sos), np.ascontiguousarray(x),
+                                      np.ascontiguousarray(zi))
+    return _sosfilt_numpy(sos, x, zi)
+
+
+def _sosfilt_numpy(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """:func:`_sosfilt` in numpy, a loop over the samples (the reference)."""
     y = x.copy()
     for s, (b0, b1, b2, _, a1, a2) in enumerate(sos):
         z0, z1 = zi[s, 0].copy(), zi[s, 1].copy()

@@ -107,6 +107,32 @@ def test_sosfiltfilt_equals_scipys(padlen):
                                atol=1e-10 * np.abs(expected).max())
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_sosfiltfilt_equals_scipys_with_and_without_the_kernels(monkeypatch, native):
+    """The compiled cascade (core/_kernels.cpp: sosfilt) and the numpy loop both give
+    scipy's result, and each other's to rounding."""
+    from scipy import signal
+
+    from cclik_drake.core import kernels
+    from cclik_drake.motion import filtering
+
+    if native and not kernels.available:
+        pytest.skip("the compiled kernels are off or missing")
+    if not native:
+        monkeypatch.setattr(kernels, "native", None)
+    rng = np.random.default_rng(4)
+    x = np.cumsum(rng.normal(size=(500, 7)), axis=0)
+    sos = butterworth_sections(4, 0.08)
+    expected = signal.sosfiltfilt(signal.butter(4, 0.08, output="sos"), x, axis=0,
+                                  padtype="odd", padlen=40)
+    np.testing.assert_allclose(sosfiltfilt(sos, x, 40), expected, rtol=0,
+                               atol=1e-10 * np.abs(expected).max())
+    zi = rng.normal(size=(len(sos), 2, x.shape[1]))
+    if native:
+        np.testing.assert_allclose(filtering._sosfilt(sos, x, zi),
+                                   filtering._sosfilt_numpy(sos, x, zi), rtol=1e-14, atol=1e-12)
+
+
 def test_lowpass_does_not_import_scipy_signal():
     """scipy.signal costs 1.2-1.5 s to import; filtering a clip must not pull it in."""
     import subprocess
