@@ -250,3 +250,31 @@ def test_one_pair_queries_equal_the_broad_phase_query(monkeypatch, config):
         np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
         close += int((a["pair_distance"] < 0.06).sum())
     assert close > 10
+
+
+@pytest.mark.parametrize("max_single", [16, -1])
+def test_pair_queries_equal_the_python_reading_of_drakes_query(max_single):
+    """PairQueries.query_at (one-pair queries, or the broad phase for max_single -1)
+    gives what RobotKinematics.close_pairs reads from Drake's broad-phase query."""
+    clik = make_constrained_clik(config=ConstrainedClikConfig(
+        method=MethodConfig(name="constrained_qp")))
+    kin = clik.kinematics
+    queries = kin.pair_queries(max_single)
+    context = kin.robot_diagram.CreateDefaultContext()
+    rng = np.random.default_rng(9)
+    found = 0
+    for q, *_ in _cases(clik, rng, 24):
+        kin.set_positions(context, q)
+        for reach in (0.06, 0.15):
+            d, active, swapped, p_ACa, nhat, close = queries.query_at(
+                q, kin.query_object(context), reach, reach)
+            expected = kin.close_pairs(context, jacobian_distance=reach, max_distance=reach)
+            np.testing.assert_array_equal(d, np.minimum(expected[0], reach))
+            order = np.argsort(active, kind="stable")
+            np.testing.assert_array_equal(active[order], expected[1])
+            np.testing.assert_array_equal(swapped[order].astype(bool), expected[2])
+            np.testing.assert_array_equal(p_ACa[order], np.reshape(expected[3], (-1, 3)))
+            np.testing.assert_array_equal(nhat[order], np.reshape(expected[4], (-1, 3)))
+            np.testing.assert_array_equal(close[order], expected[5])
+            found += len(active)
+    assert found > 20

@@ -806,12 +806,23 @@ class PairQueries {
   // geometry (in body_poses' order), side_X_BG (2 np, 4, 4) its pose in that body, ends
   // (2 np, 2, 3) its capsule's segment in the geometry frame, radius (2 np,) (inf: no
   // bound, always queried).
-  PairQueries(const py::list& id_a, const py::list& id_b, const Index& side_body,
+  // The tables of body_poses come first (query_at's forward kinematics).
+  PairQueries(const Index& order, const Index& parent, const Array& X_PF, const Array& X_MC,
+              const Index& kind, const Index& q_index, const Array& axis,
+              const py::list& id_a, const py::list& id_b, const Index& side_body,
               const Array& side_X_BG, const Array& ends, const Array& radius,
               i64 max_single_queries)
-      : side_body_(copy_of(side_body)), side_X_BG_(copy_of(side_X_BG)), ends_(copy_of(ends)),
-        radius_(copy_of(radius)), max_single_queries_(max_single_queries),
-        reader_(ids_of(id_a), ids_of(id_b)) {
+      : order_(copy_of(order)), parent_(copy_of(parent)), X_PF_(copy_of(X_PF)),
+        X_MC_(copy_of(X_MC)), kind_(copy_of(kind)), q_index_(copy_of(q_index)),
+        axis_(copy_of(axis)), side_body_(copy_of(side_body)), side_X_BG_(copy_of(side_X_BG)),
+        ends_(copy_of(ends)), radius_(copy_of(radius)),
+        max_single_queries_(max_single_queries), reader_(ids_of(id_a), ids_of(id_b)) {
+    tree_ = tree_view(order_, parent_, X_PF_, X_MC_, kind_, q_index_, axis_);
+    for (i64 b = 0; b < tree_.nb; ++b) {
+      if (tree_.kind[b] != 0) num_q_ = std::max(num_q_, tree_.q_index[b] + 1);
+    }
+    check_tree(tree_, num_q_);
+    X_.resize(16 * tree_.nb);
     num_pairs_ = static_cast<i64>(id_a.size());
     require(static_cast<i64>(id_b.size()) == num_pairs_, "id_a, id_b: one GeometryId per pair");
     require(side_body_.size() == 2 * num_pairs_ && side_X_BG_.size() == 32 * num_pairs_ &&
@@ -906,17 +917,17 @@ class PairQueries {
     }
   }
 
-  // query() at the body poses X_WB (nb, 4, 4): (distance (np,), active, swapped, p_ACa
-  // (k, 3), nhat (k, 3), close distance (k,)) (for the tests).
-  py::tuple query_all(const Array& X_WB, const py::object& query, double jacobian_distance,
-                      double query_distance) {
-    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
-            "X_WB: (nb, 4, 4)");
+  // query() at the joint positions q (the body poses by body_poses' forward kinematics;
+  // `query` must be the QueryObject at q): (distance (np,), active, swapped, p_ACa (k, 3),
+  // nhat (k, 3), close distance (k,)), the arrays RobotKinematics.close_pairs gives.
+  py::tuple query_at(const Array& q, const py::object& query, double jacobian_distance,
+                     double query_distance) {
+    require(q.size() >= num_q_, "q: the model's joint positions");
+    forward_kinematics(tree_, q.data(), X_.data());
     Array distance(num_pairs_);
-    ClosePairs close;
-    this->query(X_WB.data(), X_WB.shape(0), query, jacobian_distance, query_distance,
-                distance.mutable_data(), &close);
-    return PairResultReader::to_tuple(distance, close);
+    this->query(X_.data(), tree_.nb, query, jacobian_distance, query_distance,
+                distance.mutable_data(), &close_);
+    return PairResultReader::to_tuple(distance, close_);
   }
 
  private:
@@ -926,9 +937,16 @@ class PairQueries {
     return out;
   }
 
+  Index order_, parent_;
+  Array X_PF_, X_MC_;
+  Index kind_, q_index_;
+  Array axis_;
   Index side_body_;
   Array side_X_BG_, ends_, radius_;
-  i64 max_single_queries_ = 0, num_pairs_ = 0;
+  i64 max_single_queries_ = 0, num_pairs_ = 0, num_q_ = 0;
+  JointTree tree_;
+  std::vector<double> X_;
+  ClosePairs close_;
   PairResultReader reader_;
   std::vector<py::object> ids_a_, ids_b_;
   std::vector<i64> id_a_value_, single_swapped_, candidates_;
@@ -1278,10 +1296,11 @@ PYBIND11_MODULE(_kernels, module) {
       .def("step", &QpControllerStep::step)
       .def("step_query", &QpControllerStep::step_query);
   py::class_<PairQueries>(module, "PairQueries")
-      .def(py::init<const py::list&, const py::list&, const Index&, const Array&,
-                    const Array&, const Array&, i64>())
+      .def(py::init<const Index&, const Index&, const Array&, const Array&, const Index&,
+                    const Index&, const Array&, const py::list&, const py::list&,
+                    const Index&, const Array&, const Array&, const Array&, i64>())
       .def("bounds", &PairQueries::bounds)
-      .def("query", &PairQueries::query_all);
+      .def("query_at", &PairQueries::query_at);
   py::class_<PairResultReader>(module, "PairResultReader")
       .def(py::init<const Index&, const Index&>())
       .def("read", &PairResultReader::read_all)

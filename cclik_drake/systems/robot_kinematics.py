@@ -196,7 +196,7 @@ class RobotKinematics:
         capsules = [bounding_capsule(inspector.GetShape(g)) for g in ids_a + ids_b]
         ends = np.array([[c[0], c[1]] for c in capsules], dtype=float).reshape(-1, 2, 3)
         radius = np.array([c[2] for c in capsules], dtype=float)
-        return kernels.native.PairQueries(ids_a, ids_b, self._side_plant_body_i64,
+        return kernels.native.PairQueries(*self._tree, ids_a, ids_b, self._side_plant_body_i64,
                                           np.ascontiguousarray(self._side_X_BG), ends,
                                           radius, int(max_single_queries))
 
