@@ -18,6 +18,11 @@
 //   numpy path it mirrors): forward kinematics, task error, Jacobians and gradients, the
 //   QP, its solve (hard, then soft collision rows), the speed clip, the integration and
 //   the joint-limit clamp, in one call.
+// - PaperControllerStep: the same for the paper's methods hybrid, weighting,
+//   virtual_surface and clik (ConstrainedClik._update): W of eqs 9-23 with the Δ rule's
+//   history, eq 8's weighted damped solve, eq 24's virtual surface with its least-distance
+//   programs, the joint-velocity limit, the integration and the clamp; rare branches it
+//   does not have are deferred to the numpy update (see there).
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
@@ -27,6 +32,7 @@
 #include <cstdint>
 #include <limits>
 #include <numeric>
+#include <string>
 #include <stdexcept>
 #include <vector>
 
@@ -788,6 +794,1152 @@ class QpControllerStep {
   QpMatrices qp_;
 };
 
+
+// ---- the paper's methods: weighting (eqs 9-23), virtual surface (eq 24), hybrid -----------
+//
+// PaperControllerStep below runs ConstrainedClik._update for the methods hybrid, weighting,
+// virtual_surface and clik at the configs ConstrainedClik accepts for it (see there). The
+// helpers mirror core/joint_limit_weighting.py, core/collision_weighting.py,
+// core/pseudo_inverse.py, core/virtual_surface.py and core/clik.py. Where the numpy code
+// takes a rare branch this code does not have (an SVD for a negligible damping, the
+// least-squares fallbacks of an infeasible least-distance program, a zero distance
+// gradient, non-finite values), the step reports kDefer and the caller runs the numpy
+// update instead, so the results are always the reference's.
+
+// A dense row-major matrix (small: at most a few dozen rows and columns).
+struct Mat {
+  i64 rows = 0, cols = 0;
+  std::vector<double> a;
+  void resize(i64 r, i64 c) {
+    rows = r;
+    cols = c;
+    a.assign(r * c, 0.0);
+  }
+  double& operator()(i64 i, i64 j) { return a[cols * i + j]; }
+  double operator()(i64 i, i64 j) const { return a[cols * i + j]; }
+};
+
+// Solves L Lᵀ x = b in place (L from cholesky, lower, row-major n x n).
+void cholesky_solve(const std::vector<double>& L, i64 n, double* b) {
+  for (i64 i = 0; i < n; ++i) {
+    double t = b[i];
+    for (i64 l = 0; l < i; ++l) t -= L[n * i + l] * b[l];
+    b[i] = t / L[n * i + i];
+  }
+  for (i64 i = n - 1; i >= 0; --i) {
+    double t = b[i];
+    for (i64 l = i + 1; l < n; ++l) t -= L[n * l + i] * b[l];
+    b[i] = t / L[n * i + i];
+  }
+}
+
+// Why the last PaperControllerStep::step deferred to numpy (a diagnostic).
+const char* defer_reason = "";
+bool why(const char* reason) {
+  defer_reason = reason;
+  return false;
+}
+
+bool all_finite(const double* x, i64 size) {
+  for (i64 i = 0; i < size; ++i) {
+    if (!std::isfinite(x[i])) return false;
+  }
+  return true;
+}
+
+// Householder QR of a rows x cols matrix (rows >= cols), for the small least-squares
+// problems of the least-distance programs (Lawson & Hanson's NNLS and its polish).
+struct HouseholderQr {
+  i64 rows = 0, cols = 0;
+  std::vector<double> R;                 // cols x cols, upper (row-major)
+  std::vector<std::vector<double>> v;    // reflector k acts on entries k.. (v_k, β_k)
+  std::vector<double> beta;
+
+  // A is given column by column (A[col * rows + row]); it is overwritten.
+  void factor(std::vector<double>& A, i64 r, i64 c) {
+    rows = r;
+    cols = c;
+    R.assign(c * c, 0.0);
+    v.assign(c, {});
+    beta.assign(c, 0.0);
+    for (i64 k = 0; k < c; ++k) {
+      double* x = &A[k * r];
+      double norm2 = 0.0;
+      for (i64 i = k; i < r; ++i) norm2 += x[i] * x[i];
+      const double norm = std::sqrt(norm2);
+      const double alpha = x[k] > 0 ? -norm : norm;  // R_kk, of the sign that avoids cancellation
+      std::vector<double>& vk = v[k];
+      vk.assign(x + k, x + r);
+      vk[0] -= alpha;
+      double vv = 0.0;
+      for (double e : vk) vv += e * e;
+      beta[k] = vv > 0 ? 2.0 / vv : 0.0;
+      R[c * k + k] = norm > 0 ? alpha : 0.0;
+      for (i64 j = k + 1; j < c; ++j) {  // apply the reflector to the later columns
+        double* y = &A[j * r];
+        double t = 0.0;
+        for (i64 i = k; i < r; ++i) t += vk[i - k] * y[i];
+        t *= beta[k];
+        for (i64 i = k; i < r; ++i) y[i] -= t * vk[i - k];
+        R[c * k + j] = y[k];
+      }
+    }
+  }
+  void apply_qt(double* y) const {  // y (rows) ← Qᵀ y
+    for (i64 k = 0; k < cols; ++k) reflect(k, y);
+  }
+  void apply_q(double* y) const {  // y (rows) ← Q y
+    for (i64 k = cols - 1; k >= 0; --k) reflect(k, y);
+  }
+
+ private:
+  void reflect(i64 k, double* y) const {
+    const std::vector<double>& vk = v[k];
+    double t = 0.0;
+    for (i64 i = k; i < rows; ++i) t += vk[i - k] * y[i];
+    t *= beta[k];
+    for (i64 i = k; i < rows; ++i) y[i] -= t * vk[i - k];
+  }
+};
+
+// Non-negative least squares min ‖E u − f‖, u ≥ 0 (Lawson & Hanson, ch. 23, the algorithm
+// scipy.optimize.nnls implements), E rows x cols row-major. False when it does not
+// converge within 3 cols iterations (scipy's default limit) or a passive set loses rank.
+bool nnls(const Mat& E, const std::vector<double>& f, std::vector<double>& u) {
+  const i64 M = E.rows, N = E.cols;
+  u.assign(N, 0.0);
+  std::vector<char> passive(N, 0);
+  std::vector<double> w(N), residual(M), z(N), A, y;
+  std::vector<i64> cols;
+  // Column norms: column j enters when its dual w_j exceeds a rounding-level fraction of
+  // ‖E_j‖ ‖f − E u‖ (scale-free; the columns here span ten orders of magnitude).
+  std::vector<double> column_norm(N);
+  for (i64 j = 0; j < N; ++j) {
+    double s = 0.0;
+    for (i64 i = 0; i < M; ++i) s += E(i, j) * E(i, j);
+    column_norm[j] = std::sqrt(s);
+  }
+  const double tol = 100.0 * std::numeric_limits<double>::epsilon();
+  double residual_norm = 0.0;
+  HouseholderQr qr;
+  auto dual = [&]() {  // w = Eᵀ (f − E u)
+    for (i64 i = 0; i < M; ++i) {
+      double t = f[i];
+      for (i64 j = 0; j < N; ++j) t -= E(i, j) * u[j];
+      residual[i] = t;
+    }
+    double r2 = 0.0;
+    for (i64 i = 0; i < M; ++i) r2 += residual[i] * residual[i];
+    residual_norm = std::sqrt(r2);
+    for (i64 j = 0; j < N; ++j) {
+      double t = 0.0;
+      for (i64 i = 0; i < M; ++i) t += E(i, j) * residual[i];
+      w[j] = t;
+    }
+  };
+  // z = argmin ‖E_P z − f‖ over the passive columns (0 elsewhere).
+  auto passive_solve = [&]() -> bool {
+    cols.clear();
+    for (i64 j = 0; j < N; ++j) {
+      if (passive[j]) cols.push_back(j);
+    }
+    const i64 p = cols.size();
+    if (p > M) return why("nnls: passive set larger than the rows");
+    A.resize(M * p);
+    for (i64 c = 0; c < p; ++c) {
+      for (i64 i = 0; i < M; ++i) A[c * M + i] = E(i, cols[c]);
+    }
+    qr.factor(A, M, p);
+    for (i64 c = 0; c < p; ++c) {  // |R_cc| against its own column's norm (scale-free)
+      if (!(std::abs(qr.R[p * c + c]) > 1e-13 * column_norm[cols[c]])) {
+        return why("nnls: passive set lost rank");
+      }
+    }
+    y.assign(f.begin(), f.end());
+    qr.apply_qt(y.data());
+    std::fill(z.begin(), z.end(), 0.0);
+    for (i64 c = p - 1; c >= 0; --c) {
+      double t = y[c];
+      for (i64 l = c + 1; l < p; ++l) t -= qr.R[p * c + l] * z[cols[l]];
+      z[cols[c]] = t / qr.R[p * c + c];
+    }
+    return true;
+  };
+  dual();
+  const i64 max_iterations = 3 * N;
+  i64 iterations = 0;
+  while (true) {
+    i64 t = -1;
+    for (i64 j = 0; j < N; ++j) {
+      if (!passive[j] && w[j] > tol * column_norm[j] * residual_norm &&
+          (t < 0 || w[j] > w[t])) {
+        t = j;
+      }
+    }
+    if (t < 0) return true;  // the KKT conditions hold
+    if (++iterations > max_iterations) return why("nnls: iteration limit");
+    passive[t] = 1;
+    while (true) {
+      if (!passive_solve()) return false;
+      bool feasible = true;
+      for (i64 j : cols) feasible = feasible && z[j] > 0.0;
+      if (feasible) break;
+      if (++iterations > max_iterations) return why("nnls: iteration limit");
+      double step = kInf;  // the largest step towards z that keeps u ≥ 0
+      i64 blocking = -1;
+      for (i64 j : cols) {
+        if (z[j] <= 0.0) {
+          const double s = u[j] / (u[j] - z[j]);
+          if (s < step) {
+            step = s;
+            blocking = j;
+          }
+        }
+      }
+      for (i64 j : cols) {
+        u[j] += step * (z[j] - u[j]);
+        if (j == blocking || u[j] <= 0.0) {  // reached its bound: back to the zero set
+          u[j] = 0.0;
+          passive[j] = 0;
+        }
+      }
+    }
+    for (i64 j : cols) u[j] = z[j];
+    dual();
+  }
+}
+
+// x = the minimal-norm solution of B x = h (B p x n row-major, full row rank, p ≤ n),
+// x = Bᵀ(B Bᵀ)⁻¹h by a QR factorisation of Bᵀ (numpy.linalg.lstsq's answer for such B).
+bool min_norm_solve(const Mat& B, const std::vector<double>& h, std::vector<double>& x) {
+  const i64 p = B.rows, n = B.cols;
+  if (p > n) return why("least distance: polish rows exceed the unknowns");
+  std::vector<double> A(B.a);  // Bᵀ column by column is B row by row
+  std::vector<double> row_norm(p);
+  for (i64 i = 0; i < p; ++i) {
+    double t = 0.0;
+    for (i64 j = 0; j < n; ++j) t += B(i, j) * B(i, j);
+    row_norm[i] = std::sqrt(t);
+  }
+  HouseholderQr qr;
+  qr.factor(A, n, p);
+  for (i64 i = 0; i < p; ++i) {  // |R_ii| against its own row's norm (scale-free)
+    if (!(std::abs(qr.R[p * i + i]) > 1e-13 * row_norm[i])) {
+      return why("least distance: polish rows lost rank");
+    }
+  }
+  x.assign(n, 0.0);
+  for (i64 i = 0; i < p; ++i) {  // Rᵀ y = h
+    double t = h[i];
+    for (i64 l = 0; l < i; ++l) t -= qr.R[p * l + i] * x[l];
+    x[i] = t / qr.R[p * i + i];
+  }
+  qr.apply_q(x.data());
+  return true;
+}
+
+// Minimal-norm x with G x ≥ h (least distance programming, Lawson & Hanson ch. 23) as
+// core/virtual_surface.py: _least_distance computes it (docs/method.md (M28)), with its
+// polish on the active set. False where that function returns None (infeasible, or the
+// NNLS fails) and, so that the caller defers to numpy, wherever numpy's answer could
+// differ by more than rounding: a decision of its within a factor 10 of its threshold,
+// or a program so badly scaled (rows of G spanning many orders of magnitude, as the
+// joint-space fallback's for a pair just entering d_c) that LAPACK's rounding,
+// ε ‖G‖ ‖x‖, reaches 1e-13: there numpy's own result carries that error and its
+// decisions depend on it.
+bool least_distance(const Mat& G, const std::vector<double>& h, std::vector<double>& x) {
+  const i64 p = G.rows, n = G.cols;
+  x.assign(n, 0.0);
+  bool any_positive = false;
+  for (double e : h) any_positive = any_positive || e > 0.0;
+  if (p == 0 || !any_positive) return true;
+  Mat E;  // (n + 1) x p: [Gᵀ; hᵀ]
+  E.resize(n + 1, p);
+  double row_norm = 0.0;  // the largest row norm of G
+  for (i64 j = 0; j < p; ++j) {
+    double t = 0.0;
+    for (i64 i = 0; i < n; ++i) {
+      E(i, j) = G(j, i);
+      t += G(j, i) * G(j, i);
+    }
+    row_norm = std::max(row_norm, std::sqrt(t));
+    E(n, j) = h[j];
+  }
+  std::vector<double> f(n + 1, 0.0), u;
+  f[n] = 1.0;
+  if (!nnls(E, f, u)) return false;
+  std::vector<double> r(n + 1);
+  for (i64 i = 0; i <= n; ++i) {
+    double t = -f[i];
+    for (i64 j = 0; j < p; ++j) t += E(i, j) * u[j];
+    r[i] = t;
+  }
+  if (!all_finite(r.data(), n + 1)) return why("least distance: non-finite residual");
+  if (r[n] > -1e-11 && r[n] < -1e-13) return why("least distance: feasibility undecided");
+  if (r[n] > -1e-12) return why("least distance: infeasible");
+  for (i64 i = 0; i < n; ++i) x[i] = -r[i] / r[n];
+  // Whether G y ≥ h − relative (1 + |h|) holds, at relative/10 and at 10 relative: -1 at
+  // neither, 1 at both, 0 undecided.
+  auto meets = [&](const std::vector<double>& y, double relative) {
+    bool tight = true, loose = true;
+    for (i64 j = 0; j < p; ++j) {
+      double t = 0.0;
+      for (i64 i = 0; i < n; ++i) t += G(j, i) * y[i];
+      const double slack = t - h[j], scale = relative * (1.0 + std::abs(h[j]));
+      tight = tight && slack >= -0.1 * scale;
+      loose = loose && slack >= -10.0 * scale;
+    }
+    return tight ? 1 : (loose ? 0 : -1);
+  };
+  auto badly_scaled = [&](const std::vector<double>& y) {
+    double norm = 0.0;
+    for (double e : y) norm += e * e;
+    return std::numeric_limits<double>::epsilon() * row_norm * std::sqrt(norm) > 1e-13;
+  };
+  if (badly_scaled(x)) return why("least distance: badly scaled");
+  Mat GP;  // the rows with u > 0
+  std::vector<double> hP;
+  for (i64 j = 0; j < p; ++j) {
+    if (u[j] > 0.0) {
+      GP.a.insert(GP.a.end(), G.a.begin() + n * j, G.a.begin() + n * (j + 1));
+      hP.push_back(h[j]);
+    }
+  }
+  if (!hP.empty()) {
+    GP.rows = hP.size();
+    GP.cols = n;
+    std::vector<double> polished;
+    if (!min_norm_solve(GP, hP, polished)) return false;
+    const int accept = meets(polished, 1e-12);
+    if (accept == 0) return why("least distance: polish undecided");
+    if (accept > 0) x = polished;
+  }
+  const int feasible = meets(x, 1e-9);
+  if (feasible == 0) return why("least distance: feasibility undecided");
+  return feasible > 0 || why("least distance: infeasible");
+}
+
+// nnls(E, f) -> u or None: Lawson & Hanson's NNLS above.
+py::object nnls_py(const Array& E, const Array& f) {
+  require(E.ndim() == 2 && f.ndim() == 1 && f.shape(0) == E.shape(0), "E (M, N), f (M,)");
+  Mat M;
+  M.rows = E.shape(0);
+  M.cols = E.shape(1);
+  M.a.assign(E.data(), E.data() + E.size());
+  std::vector<double> fv(f.data(), f.data() + f.size()), u;
+  if (!nnls(M, fv, u)) return py::none();
+  return to_array(u, {M.cols});
+}
+
+// least_distance(G, h) -> x or None: the program above on a dense (p, n) G.
+py::object least_distance_py(const Array& G, const Array& h) {
+  require(G.ndim() == 2 && h.ndim() == 1 && h.shape(0) == G.shape(0), "G (p, n), h (p,)");
+  Mat M;
+  M.rows = G.shape(0);
+  M.cols = G.shape(1);
+  M.a.assign(G.data(), G.data() + G.size());
+  std::vector<double> hv(h.data(), h.data() + h.size()), x;
+  if (!least_distance(M, hv, x)) return py::none();
+  return to_array(x, {M.cols});
+}
+
+// Flags of PaperControllerStep::step (kClamped, kNonFiniteReference as QpControllerStep).
+constexpr int kFallback = 16;  // the virtual surface's joint-space fallback acted
+constexpr int kDefer = 32;     // a branch the kernel does not have: run the numpy update
+
+// Below this ratio of λ² to ‖J W^-1/2‖_F² numpy switches to an SVD (pseudo_inverse.py).
+constexpr double kNegligibleDamping = 1e-13;
+// A remaining normal-velocity deficit below this is met (virtual_surface.py) [m/s].
+constexpr double kDeficitTolerance = 1e-12;
+
+struct PaperParameters {
+  bool weighted, joint_limits, redirect;
+  double rho, alpha, beta, distance_floor, influence_distance, max_weight;  // eqs 10-23
+  double damping;                                                           // eq 8
+  double critical_distance, restoring_rate, max_redirect_speed, min_redirect_effect;  // eq 24
+  double guard_distance, dt, clamp_tolerance;
+};
+
+class PaperControllerStep {
+ public:
+  // Tables: those of QpControllerStep; target_start (np + 1), target_descriptor and
+  // target_sign: pair j's redirect targets are entries target_start[j] .. [j + 1] - 1;
+  // params: a dict of the PaperParameters fields by name.
+  PaperControllerStep(const Index& order, const Index& parent, const Array& X_PF,
+                      const Array& X_MC, const Index& kind, const Index& q_index,
+                      const Array& axis, const Array& local, const Index& local_body,
+                      const Index& prismatic, const Array& support, const Index& task_body,
+                      const Index& side_body, const Array& side_X_BG, const Array& q_min,
+                      const Array& q_max, const Array& qdot_max, const Array& gains,
+                      const Index& target_start, const Index& target_descriptor,
+                      const Index& target_sign, const py::dict& params)
+      : order_(copy_of(order)), parent_(copy_of(parent)), X_PF_(copy_of(X_PF)),
+        X_MC_(copy_of(X_MC)), kind_(copy_of(kind)), q_index_(copy_of(q_index)),
+        axis_(copy_of(axis)), local_(copy_of(local)), local_body_(copy_of(local_body)),
+        prismatic_(copy_of(prismatic)), support_(copy_of(support)),
+        task_body_(copy_of(task_body)), side_body_(copy_of(side_body)),
+        side_X_BG_(copy_of(side_X_BG)),
+        q_min_(q_min.data(), q_min.data() + q_min.size()),
+        q_max_(q_max.data(), q_max.data() + q_max.size()),
+        qdot_max_(qdot_max.data(), qdot_max.data() + qdot_max.size()),
+        gains_(gains.data(), gains.data() + gains.size()),
+        target_start_(target_start.data(), target_start.data() + target_start.size()),
+        target_descriptor_(target_descriptor.data(),
+                           target_descriptor.data() + target_descriptor.size()),
+        target_sign_(target_sign.data(), target_sign.data() + target_sign.size()) {
+    auto get = [&params](const char* name) { return params[name].cast<double>(); };
+    auto flag = [&params](const char* name) { return params[name].cast<bool>(); };
+    c_ = {flag("weighted"), flag("use_joint_limits"), flag("redirect"), get("rho"),
+          get("alpha"), get("beta"), get("distance_floor"), get("influence_distance"),
+          get("max_weight"), get("damping"), get("critical_distance"), get("restoring_rate"),
+          get("max_redirect_speed"), get("min_redirect_effect"), get("guard_distance"),
+          get("dt"), get("clamp_tolerance")};
+    tree_ = tree_view(order_, parent_, X_PF_, X_MC_, kind_, q_index_, axis_);
+    axes_ = axis_view(tree_.nb, local_, local_body_, prismatic_, support_, task_body_,
+                      side_body_, side_X_BG_);
+    n_ = axes_.nv;
+    check_tree(tree_, n_);
+    const i64 n = n_, nt = axes_.nt;
+    require(static_cast<i64>(q_min_.size()) == n && static_cast<i64>(q_max_.size()) == n,
+            "q_min, q_max: (n,)");
+    for (i64 i = 0; i < n; ++i) require(q_min_[i] < q_max_[i], "q_min < q_max");
+    require(qdot_max_.empty() || static_cast<i64>(qdot_max_.size()) == n,
+            "qdot_max: (n,) or empty");
+    require(static_cast<i64>(gains_.size()) == 3 * nt, "gains: (3 nt,)");
+    require(static_cast<i64>(target_start_.size()) == axes_.num_pairs + 1 &&
+                target_start_.front() == 0 &&
+                target_start_.back() == static_cast<i64>(target_descriptor_.size()) &&
+                target_sign_.size() == target_descriptor_.size(),
+            "target_start (np + 1,), target_descriptor and target_sign (its last entry,)");
+    for (i64 j = 0; j < axes_.num_pairs; ++j) {
+      require(target_start_[j] <= target_start_[j + 1], "target_start: non-decreasing");
+    }
+    for (size_t e = 0; e < target_descriptor_.size(); ++e) {
+      require(target_descriptor_[e] >= 0 && target_descriptor_[e] < nt &&
+                  (target_sign_[e] == 1 || target_sign_[e] == -1),
+              "targets: descriptor in [0, nt), sign +1 or -1");
+    }
+    require(c_.dt > 0 && c_.damping > 0 && c_.critical_distance > 0, "dt, damping, d_c > 0");
+    // Eq 18 below the distance floor: its first-order extension from the floor
+    // (core/collision_weighting.py: collision_potential_derivative), constants of it.
+    const double fl = c_.distance_floor;
+    p_floor_ = c_.rho * std::exp(-c_.alpha * fl) * std::pow(fl, -c_.beta);
+    curvature_ = p_floor_ * (std::pow(c_.beta / fl + c_.alpha, 2.0) + c_.beta / std::pow(fl, 2.0));
+    X_.resize(16 * tree_.nb);
+  }
+
+  // One update: q (n,); x_ref, x_dot_ref (3 nt,); the close pairs of Drake's query as
+  // QpControllerStep::step takes them; history_H (1 + n,) and history_P (np (1 + n),) the
+  // Δ-rule state of ConstrainedClik (a valid flag, then |∂H/∂q| or |∂P_j/∂q|). Returns
+  // (flags, q_next, qdot, error, w, history_H, history_P); with kDefer in flags the
+  // rest is None and the caller runs the numpy update.
+  py::tuple step(const Array& q, const Array& x_ref, const Array& x_dot_ref,
+                 const Index& active, const Index& swapped, const Array& p_ACa,
+                 const Array& nhat, const Array& distance, const Array& history_H,
+                 const Array& history_P) {
+    const i64 n = n_, nt = axes_.nt, m = 3 * nt, np_ = axes_.num_pairs;
+    require(q.size() == n, "q: (n,)");
+    require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
+    require(history_H.size() == 1 + n && history_P.size() == np_ * (1 + n),
+            "history_H (1 + n,), history_P (np (1 + n),)");
+    const i64 k = active.size();
+    require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
+                nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
+    defer_reason = "";
+    auto deferred = [](const char* reason = nullptr) {
+      if (reason != nullptr) defer_reason = reason;
+      return py::make_tuple(kDefer, py::none(), py::none(), py::none(), py::none(),
+                            py::none(), py::none());
+    };
+    sort_pairs(active, swapped, p_ACa, nhat, distance);
+    const double* qd = q.data();
+    forward_kinematics(tree_, qd, X_.data());
+    world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
+                          p_ACa_k_.data(), nhat_k_.data(), distance_k_.data(), kin_);
+    const double* J = kin_.J_task.data();  // (m, n)
+    const double* G = kin_.gradient.data();  // (k, n) ∂d_j/∂q (M14)
+    const double* d = distance_k_.data();
+    // Task error (M5) and reference velocity with the non-finite-reference rule of
+    // ConstrainedClik._step_kinematics.
+    int flags = 0;
+    Array error_out(m);
+    double* error = error_out.mutable_data();
+    xdr_.resize(m);
+    for (i64 t = 0; t < nt; ++t) {
+      bool position_ok = true, velocity_ok = true;
+      for (int c = 0; c < 3; ++c) {
+        position_ok = position_ok && std::isfinite(x_ref.data()[3 * t + c]);
+        velocity_ok = velocity_ok && std::isfinite(x_dot_ref.data()[3 * t + c]);
+      }
+      if (!(position_ok && velocity_ok)) flags |= kNonFiniteReference;
+      for (int c = 0; c < 3; ++c) {
+        const i64 r = 3 * t + c;
+        error[r] = position_ok ? x_ref.data()[r] - kin_.p_task[r] : 0.0;
+        xdr_[r] = (position_ok && velocity_ok) ? x_dot_ref.data()[r] : 0.0;
+      }
+    }
+    // clik_step's guard: non-finite inputs give its zero result (numpy).
+    if (!all_finite(qd, n) || !all_finite(J, m * n) || !all_finite(xdr_.data(), m) ||
+        !all_finite(error, m) || !all_finite(d, k) || !all_finite(G, k * n) ||
+        !all_finite(kin_.n_BA.data(), 3 * k)) {
+      return deferred("non-finite input");
+    }
+    // W (eqs 9-23) and the next Δ-rule history.
+    Array w_out(n), hist_H_out(1 + n), hist_P_out(np_ * (1 + n));
+    double* w = w_out.mutable_data();
+    double* hist_H = hist_H_out.mutable_data();
+    double* hist_P = hist_P_out.mutable_data();
+    std::fill(hist_H, hist_H + 1 + n, 0.0);
+    std::fill(hist_P, hist_P + np_ * (1 + n), 0.0);
+    if (c_.weighted) {
+      joint_weights(qd, G, d, k, history_H.data(), history_P.data(), w, hist_H, hist_P);
+    } else {
+      std::fill(w, w + n, 1.0);
+    }
+    // Eq 7 or eq 24 (M23), then the joint-velocity limit (M31)-(M33).
+    const double lam = c_.damping;  // damping_schedule with max_damping = 0
+    bool fallback = false;
+    qdot_.resize(n);
+    v_.resize(m);
+    bool redirected = false;
+    if (c_.redirect) {
+      for (i64 i = 0; i < k; ++i) redirected = redirected || d[i] < c_.critical_distance;
+    }
+    if (redirected) {
+      if (!virtual_surface(J, G, d, k, w, lam, error, fallback)) return deferred();
+    } else {  // eq 7 with eq 8's J*_W: q̇ = J*_W (ẋ_r + K e)
+      xdr_used_.assign(xdr_.begin(), xdr_.end());
+      gain_scale_.assign(m, 1.0);
+      for (i64 r = 0; r < m; ++r) v_[r] = xdr_[r] + gains_[r] * error[r];
+      all_columns();
+      if (!solve_weighted_damped(J, m, n, w, lam, v_.data(), qdot_.data())) return deferred();
+    }
+    if (!all_finite(qdot_.data(), n)) return deferred();
+    if (!qdot_max_.empty() && !limit_velocity(J, G, d, k, w, lam, error, fallback)) {
+      return deferred();
+    }
+    if (!all_finite(qdot_.data(), n) || !all_finite(w, n) ||
+        !all_finite(xdr_used_.data(), m) || !all_finite(gain_scale_.data(), m)) {
+      return deferred();  // clik_step's zero result for a non-finite result (numpy)
+    }
+    // _finish_step (M34): uniform limit, q ← q + Δt q̇, clamp to the joint limits.
+    if (!qdot_max_.empty()) uniform_limit(qdot_.data(), qdot_.data());
+    Array q_next_out(n), qdot_out(n);
+    double* q_next = q_next_out.mutable_data();
+    double* qdot = qdot_out.mutable_data();
+    bool clamped = false;
+    for (i64 i = 0; i < n; ++i) {
+      const double free = qd[i] + c_.dt * qdot_[i];
+      const double held = std::min(std::max(free, q_min_[i]), q_max_[i]);
+      clamped = clamped || std::abs(held - free) > c_.clamp_tolerance;
+      q_next[i] = held;
+      qdot[i] = (held - qd[i]) / c_.dt;
+    }
+    if (clamped) flags |= kClamped;
+    if (fallback) flags |= kFallback;
+    return py::make_tuple(flags, q_next_out, qdot_out, error_out, w_out, hist_H_out,
+                          hist_P_out);
+  }
+
+ private:
+  // The close pairs by pair index (RobotKinematics' order), into the *_k_ work arrays.
+  void sort_pairs(const Index& active, const Index& swapped, const Array& p_ACa,
+                  const Array& nhat, const Array& distance) {
+    const i64 k = active.size();
+    const i64* act = active.data();
+    for (i64 i = 0; i < k; ++i) {
+      require(act[i] >= 0 && act[i] < axes_.num_pairs, "active: out of range");
+    }
+    order_k_.resize(k);
+    std::iota(order_k_.begin(), order_k_.end(), i64{0});
+    std::stable_sort(order_k_.begin(), order_k_.end(),
+                     [act](i64 x, i64 y) { return act[x] < act[y]; });
+    active_k_.resize(k);
+    swapped_k_.resize(k);
+    p_ACa_k_.resize(3 * k);
+    nhat_k_.resize(3 * k);
+    distance_k_.resize(k);
+    for (i64 i = 0; i < k; ++i) {
+      const i64 s = order_k_[i];
+      active_k_[i] = act[s];
+      swapped_k_[i] = swapped.data()[s];
+      distance_k_[i] = distance.data()[s];
+      for (int c = 0; c < 3; ++c) {
+        p_ACa_k_[3 * i + c] = p_ACa.data()[3 * s + c];
+        nhat_k_[3 * i + c] = nhat.data()[3 * s + c];
+      }
+    }
+  }
+
+  // ∂H/∂q_i of eq 9 (Chan & Dubey) with the C¹ extension within LIMIT_MARGIN of a limit
+  // (core/joint_limit_weighting.py: joint_limit_gradient); 0 for an infinite limit.
+  static double joint_limit_gradient(double q, double lo, double hi) {
+    if (!(std::isfinite(lo) && std::isfinite(hi))) return 0.0;
+    const double eps = 1e-6 * (hi - lo);  // LIMIT_MARGIN
+    const double qe = std::min(std::max(q, lo + eps), hi - eps);
+    const double a = hi - qe, b = qe - lo;
+    const double R2 = (hi - lo) * (hi - lo);
+    const double f = R2 * (2.0 * qe - hi - lo) / (4.0 * a * a * b * b);
+    const double df = R2 / 4.0 *
+                      (2.0 / (a * a * b * b) +
+                       (2.0 * qe - hi - lo) *
+                           (2.0 / (std::pow(a, 3.0) * b * b) - 2.0 / (a * a * std::pow(b, 3.0))));
+    const double g = f + df * (q - qe);
+    return std::min(std::max(g, -1e300), 1e300);  // GRADIENT_CAP
+  }
+
+  // ∂P/∂d of eq 18 at distance d, with its first-order extension below the floor.
+  double collision_slope(double d) const {
+    const double fl = c_.distance_floor;
+    if (d < fl) return -p_floor_ * (c_.beta / fl + c_.alpha) - curvature_ * (fl - d);
+    return -c_.rho * std::exp(-c_.alpha * d) * std::pow(d, -c_.beta) * (c_.beta / d + c_.alpha);
+  }
+
+  // The composite W of eqs 10, 16, 21-23 with the "gradient_change" Δ rule
+  // (core/methods/weighting.py: joint_weights), and the history the rule keeps.
+  void joint_weights(const double* q, const double* G, const double* d, i64 k,
+                     const double* history_H, const double* history_P, double* w,
+                     double* hist_H, double* hist_P) {
+    const i64 n = n_;
+    w_jl_.assign(n, 1.0);
+    if (c_.joint_limits) {  // eqs 9-10
+      const bool has_previous = history_H[0] > 0;
+      hist_H[0] = 1.0;
+      for (i64 i = 0; i < n; ++i) {
+        const double g = std::abs(joint_limit_gradient(q[i], q_min_[i], q_max_[i]));
+        const bool toward = !has_previous || g - history_H[1 + i] >= 0.0;
+        w_jl_[i] = toward ? 1.0 + g : 1.0;
+        hist_H[1 + i] = g;
+      }
+    }
+    // Eqs 16, 20-21: W_COL_j per pair from |∂P_j/∂q| = |∂P/∂d ∂d_j/∂q| against the pair's
+    // own history (none counts as approaching); the sum of the near pairs' W_COL_j.
+    col_sum_.assign(n, 0.0);
+    i64 near = 0;
+    for (i64 j = 0; j < k; ++j) {
+      const double slope = collision_slope(d[j]);
+      const i64 row = active_k_[j];
+      const double* previous = history_P + (1 + n) * row;
+      const bool has_previous = previous[0] > 0;
+      double* next = hist_P + (1 + n) * row;
+      next[0] = 1.0;
+      const bool is_near = d[j] <= c_.influence_distance;
+      near += is_near;
+      for (i64 i = 0; i < n; ++i) {
+        const double g = std::abs(slope * G[n * j + i]);
+        const double prev = has_previous ? previous[1 + i] : 0.0;
+        next[1 + i] = g;
+        if (is_near) col_sum_[i] += g - prev >= 0.0 ? 1.0 + g : 1.0;
+      }
+    }
+    // Eqs 22-23: W = a W_JL + (1 − a) W_COL, a = 1/(N_c + 1), the N_c − k far pairs at I;
+    // capped at max_weight.
+    const i64 N_c = axes_.num_pairs;
+    if (N_c == 0) {
+      for (i64 i = 0; i < n; ++i) w[i] = std::min(w_jl_[i], c_.max_weight);
+      return;
+    }
+    const double a = 1.0 / static_cast<double>(N_c + 1);
+    for (i64 i = 0; i < n; ++i) {
+      const double w_col = (col_sum_[i] + static_cast<double>(N_c - near)) / N_c;
+      w[i] = std::min(a * w_jl_[i] + (1.0 - a) * w_col, c_.max_weight);
+    }
+  }
+
+  void all_columns() {
+    cols_.resize(n_);
+    std::iota(cols_.begin(), cols_.end(), i64{0});
+  }
+
+  // y = J*_W b over the columns cols_ of J (m x n): eq 8 on Ĵ = J W^-1/2, the smaller
+  // normal system Cholesky-factored (core/pseudo_inverse.py: solve_weighted_damped).
+  // False where numpy uses its SVD (a negligible damping or a failed factorisation).
+  bool solve_weighted_damped(const double* J, i64 m, i64 n, const double* w, double lam,
+                             const double* b, double* y) {
+    const i64 nf = cols_.size();
+    if (m == 0 || nf == 0) {
+      std::fill(y, y + nf, 0.0);
+      return true;
+    }
+    scale_.resize(nf);
+    Jh_.resize(m * nf);
+    double frobenius = 0.0;
+    for (i64 c = 0; c < nf; ++c) scale_[c] = 1.0 / std::sqrt(w[cols_[c]]);
+    for (i64 r = 0; r < m; ++r) {
+      for (i64 c = 0; c < nf; ++c) {
+        const double e = J[n * r + cols_[c]] * scale_[c];
+        Jh_[nf * r + c] = e;
+        frobenius += e * e;
+      }
+    }
+    const double lam2 = lam * lam;
+    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) return why("damped solve: negligible damping (SVD)");
+    if (m <= nf) {  // (Ĵ Ĵᵀ + λ² I) z = b, y = Ĵᵀ z
+      normal_rows(m, nf, lam2);
+      if (!cholesky(N_, m)) return false;
+      z_.assign(b, b + m);
+      cholesky_solve(N_, m, z_.data());
+      for (i64 c = 0; c < nf; ++c) {
+        double t = 0.0;
+        for (i64 r = 0; r < m; ++r) t += Jh_[nf * r + c] * z_[r];
+        y[c] = t;
+      }
+    } else {  // (Ĵᵀ Ĵ + λ² I) y = Ĵᵀ b
+      normal_columns(m, nf, lam2);
+      if (!cholesky(N_, nf)) return false;
+      for (i64 c = 0; c < nf; ++c) {
+        double t = 0.0;
+        for (i64 r = 0; r < m; ++r) t += Jh_[nf * r + c] * b[r];
+        y[c] = t;
+      }
+      cholesky_solve(N_, nf, y);
+    }
+    if (!all_finite(y, nf)) return false;
+    for (i64 c = 0; c < nf; ++c) y[c] *= scale_[c];
+    return true;
+  }
+
+  // N_ = Ĵ Ĵᵀ + λ² I (m x m) or Ĵᵀ Ĵ + λ² I (nf x nf) of Jh_ (m x nf).
+  void normal_rows(i64 m, i64 nf, double lam2) {
+    N_.assign(m * m, 0.0);
+    for (i64 i = 0; i < m; ++i) {
+      for (i64 j = 0; j <= i; ++j) {
+        double t = 0.0;
+        for (i64 c = 0; c < nf; ++c) t += Jh_[nf * i + c] * Jh_[nf * j + c];
+        N_[m * i + j] = N_[m * j + i] = t;
+      }
+      N_[m * i + i] += lam2;
+    }
+  }
+  void normal_columns(i64 m, i64 nf, double lam2) {
+    N_.assign(nf * nf, 0.0);
+    for (i64 i = 0; i < nf; ++i) {
+      for (i64 j = 0; j <= i; ++j) {
+        double t = 0.0;
+        for (i64 r = 0; r < m; ++r) t += Jh_[nf * r + i] * Jh_[nf * r + j];
+        N_[nf * i + j] = N_[nf * j + i] = t;
+      }
+      N_[nf * i + i] += lam2;
+    }
+  }
+
+  // J* (n x m) of eq 8 (core/pseudo_inverse.py: weighted_damped_pinv), into J_star_.
+  bool weighted_damped_pinv(const double* J, i64 m, i64 n, const double* w, double lam) {
+    all_columns();
+    J_star_.resize(n, m);
+    scale_.resize(n);
+    Jh_.resize(m * n);
+    double frobenius = 0.0;
+    for (i64 c = 0; c < n; ++c) scale_[c] = 1.0 / std::sqrt(w[c]);
+    for (i64 r = 0; r < m; ++r) {
+      for (i64 c = 0; c < n; ++c) {
+        const double e = J[n * r + c] * scale_[c];
+        Jh_[n * r + c] = e;
+        frobenius += e * e;
+      }
+    }
+    const double lam2 = lam * lam;
+    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) return why("damped pinv: negligible damping (SVD)");
+    if (m <= n) {  // Ĵ* = ((Ĵ Ĵᵀ + λ² I)^-1 Ĵ)ᵀ
+      normal_rows(m, n, lam2);
+      if (!cholesky(N_, m)) return false;
+      z_.resize(m);
+      for (i64 c = 0; c < n; ++c) {
+        for (i64 r = 0; r < m; ++r) z_[r] = Jh_[n * r + c];
+        cholesky_solve(N_, m, z_.data());
+        for (i64 r = 0; r < m; ++r) J_star_(c, r) = z_[r];
+      }
+    } else {  // Ĵ* = (Ĵᵀ Ĵ + λ² I)^-1 Ĵᵀ
+      normal_columns(m, n, lam2);
+      if (!cholesky(N_, n)) return false;
+      z_.resize(n);
+      for (i64 r = 0; r < m; ++r) {
+        for (i64 c = 0; c < n; ++c) z_[c] = Jh_[n * r + c];
+        cholesky_solve(N_, n, z_.data());
+        for (i64 c = 0; c < n; ++c) J_star_(c, r) = z_[c];
+      }
+    }
+    if (!all_finite(J_star_.a.data(), n * m)) return false;
+    for (i64 c = 0; c < n; ++c) {
+      for (i64 r = 0; r < m; ++r) J_star_(c, r) *= scale_[c];
+    }
+    return true;
+  }
+
+  // Eq 24, q̇ = J*_W (ẋ_r' + K' e) + δ (core/virtual_surface.py: virtual_surface_velocity,
+  // steps 1-5 of its docstring; docs/method.md (M23)-(M29)), into qdot_, xdr_used_ and
+  // gain_scale_. False: defer to numpy.
+  bool virtual_surface(const double* J, const double* G, const double* d, i64 k,
+                       const double* w, double lam, const double* error, bool& fallback) {
+    const i64 n = n_, m = 3 * axes_.nt, nt = axes_.nt;
+    const double d_c = c_.critical_distance;
+    const double kappa = std::min(c_.restoring_rate, 1.0 / c_.dt);
+    if (!weighted_damped_pinv(J, m, n, w, lam)) return false;
+    // Step 1 (M24): blend s_j = S(clip((d_c − d_j)/(d_c/2), 0, 1)), S(t) = 3t² − 2t³.
+    s_.resize(k);
+    idx_.clear();
+    for (i64 j = 0; j < k; ++j) {
+      const double t = std::min(std::max((d_c - d[j]) / (0.5 * d_c), 0.0), 1.0);
+      s_[j] = t * t * (3.0 - 2.0 * t);
+      if (s_[j] > 0.0) idx_.push_back(j);
+    }
+    const i64 ka = idx_.size();
+    if (ka == 0) {  // no pair active: eq 7 with J*
+      xdr_used_.assign(xdr_.begin(), xdr_.end());
+      gain_scale_.assign(m, 1.0);
+      for (i64 r = 0; r < m; ++r) v_[r] = xdr_[r] + gains_[r] * error[r];
+      multiply_J_star(v_.data(), qdot_.data());
+      return true;
+    }
+    // Step 2 (M25): K' = diag(γ) K, γ_l = 1 − max over the pairs redirecting l of s_j.
+    std::vector<double>& gamma = gamma_;
+    gamma.assign(nt, 0.0);  // the max of s first
+    for (i64 j = 0; j < k; ++j) {
+      const i64 pair = active_k_[j];
+      for (i64 e = target_start_[pair]; e < target_start_[pair + 1]; ++e) {
+        const i64 l = target_descriptor_[e];
+        gamma[l] = std::max(gamma[l], s_[j]);
+      }
+    }
+    gain_scale_.resize(m);
+    for (i64 l = 0; l < nt; ++l) {
+      for (int c = 0; c < 3; ++c) gain_scale_[3 * l + c] = 1.0 - gamma[l];
+    }
+    for (i64 r = 0; r < m; ++r) v_[r] = xdr_[r] + gain_scale_[r] * gains_[r] * error[r];
+    // Step 3 (M26): v_n = g_jᵀ J* v', t_j, b_j = t_j − v_n,j over the active pairs.
+    multiply_J_star(v_.data(), work_n_);
+    v_n_.resize(ka);
+    target_.resize(ka);
+    b_.resize(ka);
+    for (i64 a = 0; a < ka; ++a) {
+      const i64 j = idx_[a];
+      double t = 0.0;
+      for (i64 i = 0; i < n; ++i) t += G[n * j + i] * work_n_[i];
+      v_n_[a] = t;
+      target_[a] = (1.0 - s_[j]) * std::min(0.0, t) +
+                   s_[j] * kappa * std::max(0.0, 0.5 * d_c - d[j]);
+      b_[a] = target_[a] - t;
+    }
+    // Step 4 (M27): redirect directions u_j (m x ka columns) and A = G J* U.
+    U_.resize(m, ka);
+    for (i64 a = 0; a < ka; ++a) {
+      const i64 j = idx_[a];
+      const i64 pair = active_k_[j];
+      const i64 count = target_start_[pair + 1] - target_start_[pair];
+      const double* normal = &kin_.n_BA[3 * j];
+      const double norm = std::sqrt(normal[0] * normal[0] + normal[1] * normal[1] +
+                                    normal[2] * normal[2]);
+      if (count == 0 || !(norm > 0.0)) continue;
+      for (i64 e = target_start_[pair]; e < target_start_[pair + 1]; ++e) {
+        const i64 l = target_descriptor_[e];
+        for (int c = 0; c < 3; ++c) {
+          U_(3 * l + c, a) += target_sign_[e] * (normal[c] / norm) / count;
+        }
+      }
+    }
+    A_.resize(ka, ka);
+    JU_.resize(n, ka);  // J* U
+    for (i64 i = 0; i < n; ++i) {
+      for (i64 a = 0; a < ka; ++a) {
+        double t = 0.0;
+        for (i64 r = 0; r < m; ++r) t += J_star_(i, r) * U_(r, a);
+        JU_(i, a) = t;
+      }
+    }
+    for (i64 p = 0; p < ka; ++p) {
+      for (i64 a = 0; a < ka; ++a) {
+        double t = 0.0;
+        for (i64 i = 0; i < n; ++i) t += G[n * idx_[p] + i] * JU_(i, a);
+        A_(p, a) = t;
+      }
+    }
+    // Step 4 (M28): the redirect speeds c over the servable pairs (A_jj > min effect),
+    // min Σ c_j²/s_j s.t. A_ii c_i + s_i Σ_{j≠i} A_ij c_j ≥ b_i, c ≥ 0, as the
+    // least-distance program in y = c/√s.
+    c_act_.assign(ka, 0.0);
+    servable_.clear();
+    bool needed = false;
+    for (i64 a = 0; a < ka; ++a) {
+      if (A_(a, a) > c_.min_redirect_effect) {
+        servable_.push_back(a);
+        needed = needed || b_[a] > 0.0;
+      }
+    }
+    if (needed) {
+      const i64 ks = servable_.size();
+      Mat& C = C_;
+      C.resize(2 * ks, ks);
+      h_.assign(2 * ks, 0.0);
+      for (i64 p = 0; p < ks; ++p) {
+        const i64 ip = servable_[p];
+        const double s_p = s_[idx_[ip]];
+        for (i64 q = 0; q < ks; ++q) {
+          const i64 iq = servable_[q];
+          const double coupled = p == q ? A_(ip, iq) : A_(ip, iq) * s_p;
+          C(p, q) = coupled * std::sqrt(s_[idx_[iq]]);
+        }
+        C(ks + p, p) = 1.0;
+        h_[p] = b_[ip];
+      }
+      if (!least_distance(C, h_, y_)) return false;  // numpy: its NNLS compromise
+      for (i64 p = 0; p < ks; ++p) {
+        const i64 ip = servable_[p];
+        c_act_[ip] = std::min(std::max(std::sqrt(s_[idx_[ip]]) * y_[p], 0.0),
+                              c_.max_redirect_speed);
+      }
+    }
+    // ẋ_r' = ẋ_r + U c, q̇ = J* (ẋ_r' + K' e) (eq 24).
+    xdr_used_.assign(xdr_.begin(), xdr_.end());
+    for (i64 r = 0; r < m; ++r) {
+      double t = 0.0;
+      for (i64 a = 0; a < ka; ++a) t += U_(r, a) * c_act_[a];
+      xdr_used_[r] += t;
+    }
+    for (i64 r = 0; r < m; ++r) v_[r] = xdr_used_[r] + gain_scale_[r] * gains_[r] * error[r];
+    multiply_J_star(v_.data(), qdot_.data());
+    // Step 5 (M29): the joint-space fallback for the remaining deficits.
+    remaining_.resize(ka);
+    needs_.assign(ka, 0);
+    bool any_needs = false;
+    for (i64 p = 0; p < ka; ++p) {
+      const double own = A_(p, p) * c_act_[p];
+      double row = 0.0;
+      for (i64 a = 0; a < ka; ++a) row += A_(p, a) * c_act_[a];
+      const double cross = row - own;
+      remaining_[p] = target_[p] - (v_n_[p] + own + s_[idx_[p]] * cross);
+      needs_[p] = remaining_[p] > kDeficitTolerance * (1.0 + std::abs(target_[p]));
+      any_needs = any_needs || needs_[p];
+    }
+    if (any_needs) {
+      fallback = true;
+      if (!joint_correction(G, w)) return false;
+    }
+    return true;
+  }
+
+  void multiply_J_star(const double* v, double* out) {
+    const i64 n = n_, m = 3 * axes_.nt;
+    for (i64 i = 0; i < n; ++i) {
+      double t = 0.0;
+      for (i64 r = 0; r < m; ++r) t += J_star_(i, r) * v[r];
+      out[i] = t;
+    }
+  }
+  void multiply_J_star(const double* v, std::vector<double>& out) {
+    out.resize(n_);
+    multiply_J_star(v, out.data());
+  }
+
+  // Step 5's δ = W^-1 Gᵀ μ (core/virtual_surface.py: _joint_correction; (M29)), added to
+  // qdot_. False: defer (a zero gradient that needs correcting, a failed factorisation or
+  // an infeasible program, where numpy warns and uses least squares).
+  bool joint_correction(const double* G, const double* w) {
+    const i64 n = n_, ka = idx_.size();
+    w_inv_sqrt_.resize(n);
+    for (i64 i = 0; i < n; ++i) w_inv_sqrt_[i] = 1.0 / std::sqrt(w[i]);
+    usable_.clear();  // rows of G W^-1/2 with a non-zero gradient
+    for (i64 p = 0; p < ka; ++p) {
+      double t = 0.0;
+      for (i64 i = 0; i < n; ++i) {
+        const double e = G[n * idx_[p] + i] * w_inv_sqrt_[i];
+        t += e * e;
+      }
+      if (t > 1e-24) {
+        usable_.push_back(p);
+      } else if (needs_[p]) {
+        return why("joint correction: zero gradient");
+      }
+    }
+    const i64 ku = usable_.size();
+    if (ku == 0) return true;
+    Gu_.resize(ku, n);
+    for (i64 p = 0; p < ku; ++p) {
+      for (i64 i = 0; i < n; ++i) Gu_(p, i) = G[n * idx_[usable_[p]] + i] * w_inv_sqrt_[i];
+    }
+    Mat& M = M_;  // G W^-1 Gᵀ
+    M.resize(ku, ku);
+    double trace = 0.0;
+    for (i64 p = 0; p < ku; ++p) {
+      for (i64 q = 0; q < ku; ++q) {
+        double t = 0.0;
+        for (i64 i = 0; i < n; ++i) t += Gu_(p, i) * Gu_(q, i);
+        M(p, q) = t;
+      }
+      trace += M(p, p);
+    }
+    // Q = M + diag(M_jj (1 − s_j)/s_j), Q + εI = L Lᵀ, R = Lᵀ; x = R μ turns the cost
+    // μᵀQμ into ‖x‖².
+    const double eps = 1e-12 * std::max(trace / ku, 1e-300);
+    std::vector<double>& L = L_;
+    L.assign(M.a.begin(), M.a.end());
+    for (i64 p = 0; p < ku; ++p) {
+      const double s_cost = std::max(s_[idx_[usable_[p]]], 1e-12);
+      L[ku * p + p] += M(p, p) * (1.0 - s_cost) / s_cost;
+      L[ku * p + p] += eps;
+    }
+    if (!cholesky(L, ku)) return why("joint correction: Cholesky failed");
+    Mat& R_inv = R_inv_;  // (Lᵀ)^-1, upper: column c solves Lᵀ x = e_c
+    R_inv.resize(ku, ku);
+    for (i64 col = 0; col < ku; ++col) {
+      for (i64 i = col; i >= 0; --i) {
+        double t = i == col ? 1.0 : 0.0;
+        for (i64 l = i + 1; l <= col; ++l) t -= L[ku * l + i] * R_inv(l, col);
+        R_inv(i, col) = t / L[ku * i + i];
+      }
+    }
+    Mat& C = C_;  // [coupled(M, s) R^-1; R^-1]
+    C.resize(2 * ku, ku);
+    h_.assign(2 * ku, 0.0);
+    for (i64 p = 0; p < ku; ++p) {
+      const double s_p = s_[idx_[usable_[p]]];
+      for (i64 col = 0; col < ku; ++col) {
+        double t = 0.0;
+        for (i64 q = 0; q < ku; ++q) t += (p == q ? M(p, q) : M(p, q) * s_p) * R_inv(q, col);
+        C(p, col) = t;
+        C(ku + p, col) = R_inv(p, col);
+      }
+      h_[p] = remaining_[usable_[p]];
+    }
+    if (!least_distance(C, h_, y_)) return false;
+    mu_.resize(ku);
+    for (i64 p = 0; p < ku; ++p) {
+      double t = 0.0;
+      for (i64 q = 0; q < ku; ++q) t += R_inv(p, q) * y_[q];
+      mu_[p] = std::max(t, 0.0);
+    }
+    for (i64 i = 0; i < n; ++i) {
+      double t = 0.0;
+      for (i64 p = 0; p < ku; ++p) t += Gu_(p, i) * mu_[p];
+      qdot_[i] += w_inv_sqrt_[i] * t;
+    }
+    return true;
+  }
+
+  // core/clik.py: limit_joint_velocity, q̇ scaled by min(1, min_i q̇_max,i/|q̇_i|) (M31).
+  void uniform_limit(const double* qdot, double* out) const {
+    const i64 n = n_;
+    double scale = kInf;
+    bool over = false;
+    for (i64 i = 0; i < n; ++i) {
+      const double speed = std::abs(qdot[i]);
+      if (speed > qdot_max_[i]) {
+        over = true;
+        scale = std::min(scale, qdot_max_[i] / speed);
+      }
+    }
+    for (i64 i = 0; i < n; ++i) out[i] = over ? qdot[i] * scale : qdot[i];
+  }
+
+  // Method.limit_velocity (M33): saturate the over-limit joints and re-solve the task on
+  // the others (core/clik.py: saturate_joint_velocity, M32), unless the uniformly scaled
+  // q̇ is needed to keep a pair inside the guard distance from approaching faster (or the
+  // fallback acted). Works on qdot_. False: defer.
+  bool limit_velocity(const double* J, const double* G, const double* d, i64 k,
+                      const double* w, double lam, const double* error, bool fallback) {
+    const i64 n = n_, m = 3 * axes_.nt;
+    bool within = true;
+    for (i64 i = 0; i < n; ++i) within = within && std::abs(qdot_[i]) <= qdot_max_[i];
+    if (within) return true;
+    uniform_.resize(n);
+    uniform_limit(qdot_.data(), uniform_.data());
+    if (fallback) {
+      qdot_ = uniform_;
+      return true;
+    }
+    // v = ẋ_r' + K' e, the command the method used.
+    for (i64 r = 0; r < m; ++r) v_[r] = xdr_used_[r] + gain_scale_[r] * gains_[r] * error[r];
+    saturated_.assign(qdot_.begin(), qdot_.end());
+    std::vector<char> fixed(n, 0);
+    residual_.resize(m);
+    sub_.resize(n);
+    for (i64 round = 0; round < n; ++round) {
+      bool any_over = false;
+      for (i64 i = 0; i < n; ++i) {
+        if (!fixed[i] && std::abs(saturated_[i]) > qdot_max_[i]) {
+          any_over = true;
+          fixed[i] = 1;
+          const double sign = saturated_[i] > 0 ? 1.0 : (saturated_[i] < 0 ? -1.0 : 0.0);
+          saturated_[i] = sign * qdot_max_[i];
+        }
+      }
+      if (!any_over) break;
+      cols_.clear();
+      for (i64 i = 0; i < n; ++i) {
+        if (!fixed[i]) cols_.push_back(i);
+      }
+      if (cols_.empty()) break;
+      for (i64 r = 0; r < m; ++r) {  // v − J_S q̇_S
+        double t = 0.0;
+        for (i64 i = 0; i < n; ++i) {
+          if (fixed[i]) t += J[n * r + i] * saturated_[i];
+        }
+        residual_[r] = v_[r] - t;
+      }
+      if (!solve_weighted_damped(J, m, n, w, lam, residual_.data(), sub_.data())) return false;
+      for (size_t c = 0; c < cols_.size(); ++c) saturated_[cols_[c]] = sub_[c];
+    }
+    uniform_limit(saturated_.data(), saturated_.data());
+    // Keep the uniform scaling when it tracks the task better (‖J q̇ − v‖).
+    if (task_residual(J, uniform_.data()) < task_residual(J, saturated_.data())) {
+      saturated_ = uniform_;
+    }
+    // The guard: no pair within d_c may approach faster than with the uniform scaling.
+    for (i64 j = 0; j < k; ++j) {
+      if (!(d[j] < c_.guard_distance)) continue;
+      double gs = 0.0, gu = 0.0;
+      for (i64 i = 0; i < n; ++i) {
+        gs += G[n * j + i] * saturated_[i];
+        gu += G[n * j + i] * uniform_[i];
+      }
+      if (gs < std::min(0.0, gu) - 1e-12) {
+        qdot_ = uniform_;
+        return true;
+      }
+    }
+    qdot_ = saturated_;
+    return true;
+  }
+
+  double task_residual(const double* J, const double* qdot) const {
+    const i64 n = n_, m = 3 * axes_.nt;
+    double s = 0.0;
+    for (i64 r = 0; r < m; ++r) {
+      double t = 0.0;
+      for (i64 i = 0; i < n; ++i) t += J[n * r + i] * qdot[i];
+      t -= v_[r];
+      s += t * t;
+    }
+    return std::sqrt(s);
+  }
+
+  Index order_, parent_;
+  Array X_PF_, X_MC_;
+  Index kind_, q_index_;
+  Array axis_, local_;
+  Index local_body_, prismatic_;
+  Array support_;
+  Index task_body_, side_body_;
+  Array side_X_BG_;
+  std::vector<double> q_min_, q_max_, qdot_max_, gains_;
+  std::vector<i64> target_start_, target_descriptor_, target_sign_;
+  PaperParameters c_{};
+  double p_floor_ = 0.0, curvature_ = 0.0;
+  JointTree tree_;
+  AxisTables axes_;
+  i64 n_ = 0;
+  // Per-step work space (reused).
+  std::vector<double> X_, p_ACa_k_, nhat_k_, distance_k_;
+  std::vector<i64> order_k_, active_k_, swapped_k_;
+  WorldKinematics kin_;
+  std::vector<double> xdr_, xdr_used_, gain_scale_, v_, qdot_, w_jl_, col_sum_;
+  std::vector<double> scale_, Jh_, N_, z_, work_n_, s_, gamma_, v_n_, target_, b_;
+  std::vector<double> c_act_, h_, y_, remaining_, w_inv_sqrt_, L_, mu_;
+  std::vector<double> uniform_, saturated_, residual_, sub_;
+  std::vector<i64> cols_, idx_, servable_, usable_;
+  std::vector<char> needs_;
+  Mat J_star_, U_, JU_, A_, C_, Gu_, M_, R_inv_;
+};
+
 }  // namespace
 
 PYBIND11_MODULE(_kernels, module) {
@@ -808,4 +1960,17 @@ PYBIND11_MODULE(_kernels, module) {
                     double, double, double, double, double, double, double, double, double,
                     double, double>())
       .def("step", &QpControllerStep::step);
+  module.def("least_distance", &least_distance_py);
+  module.def("nnls", &nnls_py);
+  module.attr("FALLBACK") = kFallback;
+  module.attr("DEFER") = kDefer;
+  py::class_<PaperControllerStep>(module, "PaperControllerStep")
+      .def(py::init<const Index&, const Index&, const Array&, const Array&, const Index&,
+                    const Index&, const Array&, const Array&, const Index&, const Index&,
+                    const Array&, const Index&, const Index&, const Array&, const Array&,
+                    const Array&, const Array&, const Array&, const Index&, const Index&,
+                    const Index&, const py::dict&>())
+      .def("step", &PaperControllerStep::step)
+      .def_static("last_deferral", [] { return std::string(defer_reason); },
+                  "Why the last step deferred to the numpy update (empty if it did not).");
 }

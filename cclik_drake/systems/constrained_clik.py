@@ -24,6 +24,10 @@ from cclik_drake.core.methods import (
     get_method,
     method_params,
 )
+from cclik_drake.core.methods.clik import Clik
+from cclik_drake.core.methods.hybrid import Hybrid
+from cclik_drake.core.methods.virtual_surface import VirtualSurface
+from cclik_drake.core.methods.weighting import Weighting
 from cclik_drake.exceptions import ConfigError
 from cclik_drake.model import RobotModel, load_robot_model
 from cclik_drake.systems.controller_base import _CLAMP_COUNT_TOLERANCE, JointPositionController
@@ -128,6 +132,19 @@ class ConstrainedClik(JointPositionController):
     :attr:`ConstrainedClikConfig.joint_velocity_limit_scale`). Either way
     ``|q̇_i| ≤ scale · v_limit,i`` holds for every joint at every step.
 
+    Compiled update: with the compiled kernels (``core/_kernels.cpp``), the whole update
+    after Drake's distance query runs in one C++ call for ``constrained_qp``
+    (``QpControllerStep``) and for the paper's ``hybrid``, ``weighting``,
+    ``virtual_surface`` and ``clik`` (``PaperControllerStep``), with the numpy update as
+    the reference it equals to rounding (``tests/test_native_hybrid_step.py``). The
+    paper's methods use it at every config but these, which run the numpy update:
+    ``clik.max_damping > 0`` (the SVD damping schedule), ``clik.damping == 0`` (SVD
+    pseudo-inverse) and ``weighting.delta_rule = "predicted_motion"``; and a method
+    registered under one of those names by another class. A step on a rare branch the
+    kernel does not have (non-finite values, a negligible damping, an infeasible
+    least-distance program of the virtual surface and its least-squares fallbacks, a zero
+    distance gradient in need of correction) is recomputed by the numpy update.
+
     Every output is finite whatever the inputs: a descriptor whose reference position or
     velocity is NaN/inf is held where it is (its error and feed-forward are zeroed for
     that step, and its ``task_error`` reads 0) while the other descriptors and the
@@ -223,8 +240,13 @@ class ConstrainedClik(JointPositionController):
         # The QP step as one compiled call when the kernels are built (the numpy path
         # below, _update_qp, is its reference and the fallback).
         self._native_step = self._make_native_step() if method.qp_update else None
-        if self._native_step is not None:
-            update = self._update_qp_native
+        self._native_paper_step = (None if method.qp_update
+                                   else self._make_native_paper_step(method))
+        #: Updates the compiled paper-method step handed to the numpy update (diagnostic).
+        self.native_deferrals = 0
+        if self._native_step is not None or self._native_paper_step is not None:
+            update = (self._update_qp_native if self._native_step is not None
+                      else self._update_native)
             # The compiled update writes q into this robot context itself (a scratch
             # entry, no prerequisites), which saves the robot-context cache's Python calc.
             self._scratch_robot_context = self.DeclareCacheEntry(
@@ -346,6 +368,101 @@ class ConstrainedClik(JointPositionController):
         out.set_value(self._error_index, error)
         out.set_value(self._distance_index, np.minimum(distance, self._query_distance))
 
+    def _make_native_paper_step(self, method):
+        """The compiled update of ``hybrid``, ``weighting``, ``virtual_surface`` or
+        ``clik`` (``core/_kernels.cpp``: ``PaperControllerStep``), or None: without the
+        kernels, for another method, or for a config it does not cover (see the class
+        docstring)."""
+        tables = self._kin.native_tables()
+        kind = type(method)
+        if tables is None or kind not in (Hybrid, Weighting, VirtualSurface, Clik):
+            return None
+        p = self._method
+        if not (p.clik.max_damping == 0 and p.clik.damping > 0):
+            return None
+        weighted = kind in (Hybrid, Weighting)
+        if weighted and p.weighting.delta_rule != "gradient_change":
+            return None
+        weighting = p.weighting if weighted else None
+        vs = p.virtual_surface if kind in (Hybrid, VirtualSurface) else None
+        d_c = (p.hybrid_critical_distance if kind is Hybrid
+               else vs.critical_distance if vs is not None else np.inf)
+        guard = method.guard_distance(p)
+        params = {
+            "weighted": weighted,
+            "use_joint_limits": bool(weighting and weighting.use_joint_limits),
+            "redirect": vs is not None,
+            "rho": weighting.rho if weighting else 1.0,
+            "alpha": weighting.alpha if weighting else 1.0,
+            "beta": weighting.beta if weighting else 1.0,
+            "distance_floor": weighting.distance_floor if weighting else 1.0,
+            "influence_distance": weighting.influence_distance if weighting else 0.0,
+            "max_weight": weighting.max_weight if weighting else 1.0,
+            "damping": p.clik.damping,
+            "critical_distance": d_c,
+            "restoring_rate": vs.restoring_rate if vs else 0.0,
+            "max_redirect_speed": vs.max_redirect_speed if vs else 0.0,
+            "min_redirect_effect": vs.min_redirect_effect if vs else 0.0,
+            "guard_distance": -np.inf if guard is None else guard,
+            "dt": self._dt,
+            "clamp_tolerance": _CLAMP_COUNT_TOLERANCE,
+        }
+        counts = [len(t) for t in self._targets]
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        flat = [target for targets in self._targets for target in targets]
+        descriptor = np.array([t[0] for t in flat], dtype=np.int64)
+        sign = np.array([t[1] for t in flat], dtype=np.int64)
+        tree, axes = tables
+        return kernels.native.PaperControllerStep(
+            *tree, *axes, self._q_lower, self._q_upper,
+            np.empty(0) if self._qdot_max is None else self._qdot_max, self._gains,
+            start, descriptor, sign, params)
+
+    def _update_native(self, context: Context, state: State) -> None:
+        """:meth:`_update` as one compiled call after Drake's query (same results up to
+        rounding; the tests compare the two). A step the kernel defers runs
+        :meth:`_update`."""
+        started = time.perf_counter()
+        discrete = context.get_discrete_state()
+        if self._measured_state is None:
+            q = discrete.value(self._q_index)
+            robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
+                context).GetMutableValueOrThrow()
+            self._kin.set_positions(robot_context, q)
+            x_ref = self._reference_position.Eval(context)
+            x_dot_ref = self._reference_velocity.Eval(context)
+        else:
+            q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        distance, active, swapped, p_ACa, nhat, close = self._kin.close_pairs(
+            robot_context, jacobian_distance=self._jacobian_distance,
+            max_distance=self._query_distance)
+        flags, q_next, qdot, error, w, history_H, history_P = self._native_paper_step.step(
+            q, x_ref, x_dot_ref, active, swapped, p_ACa, nhat, close,
+            discrete.value(self._history_H_index), discrete.value(self._history_P_index))
+        native = kernels.native
+        if flags & native.DEFER:
+            self.native_deferrals += 1
+            self._log.debug("compiled step deferred to numpy at t=%.4f: %s", context.get_time(),
+                            native.PaperControllerStep.last_deferral())
+            self._update_numpy(context, state, started)
+            return
+        if flags & native.NON_FINITE_REFERENCE:
+            self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
+        if flags & native.CLAMPED:
+            self._log.debug("joint clamp at t=%.4f", context.get_time())
+        counters = discrete.value(self._counters_index)
+        out = state.get_mutable_discrete_state()
+        out.set_value(self._counters_index, np.array((
+            counters[0] + 1.0, counters[1] + bool(flags & native.CLAMPED),
+            counters[2] + bool(flags & native.FALLBACK), time.perf_counter() - started)))
+        out.set_value(self._q_index, q_next)
+        out.set_value(self._qdot_index, qdot)
+        out.set_value(self._error_index, error)
+        out.set_value(self._distance_index, np.minimum(distance, self._query_distance))
+        out.set_value(self._weights_index, w)
+        out.set_value(self._history_H_index, history_H)
+        out.set_value(self._history_P_index, history_P)
+
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule
         history and weights of the paper's methods (``weights`` stays all ones)."""
@@ -372,7 +489,11 @@ class ConstrainedClik(JointPositionController):
             np.minimum(pairs.distance, self._query_distance))
 
     def _update(self, context: Context, state: State) -> None:
-        started = time.perf_counter()
+        """The paper's methods' update in numpy (``clik_step``; the reference of
+        :meth:`_update_native`)."""
+        self._update_numpy(context, state, time.perf_counter())
+
+    def _update_numpy(self, context: Context, state: State, started: float) -> None:
         history = self._read_history(context)
         q, tasks, pairs, error, x_dot_ref = self._step_kinematics(context)
         step_input = StepInput(

@@ -1,0 +1,279 @@
+"""The compiled update of the paper's methods (core/_kernels.cpp: PaperControllerStep)
+against the numpy update it replaces (ConstrainedClik._update, clik_step), through the
+system's ports, for hybrid (eq 24 with the W of eqs 9-23) and its sub-cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from cclik_drake.core import kernels
+from cclik_drake.core.methods import MethodConfig
+from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
+
+pytestmark = pytest.mark.skipif(not kernels.available,
+                                reason="the compiled kernels are off or missing")
+
+# Chest centre, a point the hands reach into (pairs inside the critical distance) [m].
+CHEST = np.array([0.04, 0.0, 0.97])
+OUTPUTS = ("commanded_position", "commanded_velocity", "task_error", "pair_distance",
+           "weights", "counters")
+
+
+def _controllers(monkeypatch, method="hybrid", **config):
+    """(compiled, numpy) controllers of the same config."""
+    def make():
+        return make_constrained_clik(config=ConstrainedClikConfig(
+            method=MethodConfig(name=method), **config))
+    compiled = make()
+    monkeypatch.setattr(kernels, "native", None)
+    reference = make()
+    monkeypatch.undo()
+    assert compiled._native_paper_step is not None and reference._native_paper_step is None
+    return compiled, reference
+
+
+_DIAGRAMS: dict[int, object] = {}
+
+
+def _simulator(clik):
+    diagram = _DIAGRAMS.get(id(clik))
+    if diagram is None:
+        builder = DiagramBuilder()
+        builder.AddSystem(clik)
+        diagram = _DIAGRAMS[id(clik)] = builder.Build()
+    simulator = Simulator(diagram)
+    return simulator, clik.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+
+
+def _history(clik, context):
+    return (context.get_discrete_state(clik._history_H_index).get_value().copy(),
+            context.get_discrete_state(clik._history_P_index).get_value().copy())
+
+
+def _step(clik, q, qdot_prev, x_ref, x_dot_ref, history):
+    """One update through the ports of a built diagram: the controller's output values
+    and its Δ-rule history after it."""
+    simulator, context = _simulator(clik)
+    clik.get_reference_position_input_port().FixValue(context, x_ref)
+    clik.get_reference_velocity_input_port().FixValue(context, x_dot_ref)
+    clik.set_initial_positions(context, q)
+    context.get_mutable_discrete_state(clik._qdot_index).SetFromVector(qdot_prev)
+    context.get_mutable_discrete_state(clik._history_H_index).SetFromVector(history[0])
+    context.get_mutable_discrete_state(clik._history_P_index).SetFromVector(history[1])
+    simulator.AdvanceTo(0.5 * clik.period)  # the update at t = 0, only that one
+    out = {name: clik.GetOutputPort(name).Eval(context).copy() for name in OUTPUTS}
+    assert out["counters"][0] == 1
+    return out, _history(clik, context)
+
+
+def _cases(clik, rng, count):
+    """Random poses around neutral, references pulling the hands into the chest (pairs
+    inside the critical distance and penetrating), poses on and beyond joint limits, and
+    references with non-finite entries."""
+    robot = clik.robot
+    n, nt = robot.plant.num_positions(), len(clik.task_names)
+    lower = np.where(np.isfinite(robot.q_lower), robot.q_lower, -1.0)
+    upper = np.where(np.isfinite(robot.q_upper), robot.q_upper, 1.0)
+    wrists = [i for i, name in enumerate(clik.task_names) if "wrist" in name]
+    for case in range(count):
+        q = np.clip(robot.q_neutral + rng.normal(size=n) * 0.4, lower, upper)
+        if case % 4 == 1:  # at a joint limit, and near another one
+            j, i = rng.choice(n, size=2, replace=False)
+            q[j] = upper[j]
+            q[i] = lower[i] + 1e-3 * (upper[i] - lower[i])
+        context = clik.kinematics.robot_diagram.CreateDefaultContext()
+        clik.kinematics.set_positions(context, q)
+        x = clik.kinematics.task_positions(context)
+        x_ref = x + rng.normal(size=x.shape) * 0.05
+        if case % 2 == 0:
+            x_ref[wrists] = CHEST + rng.normal(size=(len(wrists), 3)) * 0.03
+        x_dot_ref = rng.normal(size=3 * nt) * 0.5
+        x_ref = x_ref.reshape(-1)
+        if case % 5 == 3:
+            x_ref[3 * rng.integers(nt)] = np.nan  # a descriptor held
+        if case % 5 == 4:
+            x_dot_ref[3 * rng.integers(nt) + 1] = np.inf  # a feed-forward dropped
+        yield q, rng.normal(size=n), x_ref, x_dot_ref
+
+
+def _previous_history(reference, q, x_ref, x_dot_ref, rng):
+    """The history a numpy step leaves at a pose near q (so the Δ rules compare against
+    a real previous step; a case with an even seed starts without history)."""
+    n = q.size
+    empty = (np.zeros(1 + n), np.zeros(reference._np * (1 + n)))
+    if rng.integers(2) == 0:
+        return empty
+    q_before = q - rng.normal(size=n) * 0.01
+    q_before = np.clip(q_before, reference.robot.q_lower, reference.robot.q_upper)
+    _, history = _step(reference, q_before, np.zeros(n), x_ref, x_dot_ref, empty)
+    return history
+
+
+def _compare(a, b, history_a, history_b):
+    """The outputs and histories of a compiled (a) and a numpy (b) step.
+
+    The two differ only in summation order (BLAS, LAPACK and scipy's NNLS against plain
+    loops and a Householder NNLS): ~1e-16 relative per operation, amplified by the
+    conditioning of what is solved. Eq 8's Cholesky solves are well conditioned (λ = 0.05
+    bounds them), as are the redirect speeds' small programs: q̇ (up to ~10 rad/s) to
+    1e-9 rad/s. The virtual surface's joint-space fallback (counted in counters[2]) is not:
+    it solves its least-distance program in x = R μ, R the Cholesky factor of
+    M + diag(M_jj (1 − s_j)/s_j), whose entries span ~10 orders of magnitude for a pair
+    just entering d_c, and numpy's own answer there carries ~1e-7 relative error
+    (x = −r/r_n of the NNLS residual; seen 2.6e-7 rad/s in q̇): 1e-6 rad/s for those
+    steps. q = q_prev + Δt q̇ (Δt = 5 ms) to Δt times that; the task error (one
+    subtraction of the same forward kinematics) to 1e-12 m; W (1 to 1e10) and the history
+    |∂H/∂q|, |∂P/∂q| (up to ~1e12), elementwise formulas of the same inputs, relatively to
+    1e-12; the distances (Drake's, read the same way), the counters and the history's
+    valid flags exactly.
+    """
+    qdot_atol = 1e-9
+    for name, atol, rtol in (("commanded_position", 0.005 * qdot_atol, 0),
+                             ("commanded_velocity", qdot_atol, 0),
+                             ("task_error", 1e-12, 0), ("weights", 0, 1e-12)):
+        np.testing.assert_allclose(a[name], b[name], rtol=rtol, atol=atol, err_msg=name)
+    np.testing.assert_array_equal(a["pair_distance"], b["pair_distance"])
+    np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
+    for x, y in zip(history_a, history_b, strict=True):
+        np.testing.assert_array_equal(x != 0, y != 0)
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize(("method", "config"), [
+    ("hybrid", {}), ("hybrid", {"num_tasks": 4}), ("hybrid", {"joint_velocity_limit_scale": 0.0}),
+    ("hybrid", {"joint_velocity_limit_scale": 0.3, "num_tasks": 4}),
+    ("hybrid", {"joint_velocity_limit_scale": 0.3}),
+    ("weighting", {"joint_velocity_limit_scale": 0.3}), ("virtual_surface", {}), ("clik", {}),
+])
+def test_compiled_update_equals_the_numpy_update(monkeypatch, method, config):
+    compiled, reference = _controllers(monkeypatch, method, **config)
+    rng = np.random.default_rng(11)
+    inside = fallbacks = limited = 0
+    cases = 24
+    for q, qdot_prev, x_ref, x_dot_ref in _cases(compiled, rng, cases):
+        history = _previous_history(reference, q, x_ref, x_dot_ref, rng)
+        a, history_a = _step(compiled, q, qdot_prev, x_ref, x_dot_ref, history)
+        b, history_b = _step(reference, q, qdot_prev, x_ref, x_dot_ref, history)
+        _compare(a, b, history_a, history_b)
+        inside += int((a["pair_distance"] < 0.025).sum())
+        fallbacks += int(a["counters"][2])
+        if compiled._qdot_max is not None:
+            limited += bool(np.any(np.abs(a["commanded_velocity"])
+                                   >= compiled._qdot_max * (1 - 1e-9)))
+    assert inside > 10  # the cases do bring pairs inside the critical distance
+    # The kernel computed (almost) every case itself rather than deferring to numpy.
+    assert compiled.native_deferrals <= cases // 8, compiled.native_deferrals
+    if method in ("hybrid", "virtual_surface"):
+        assert fallbacks > 0  # and the joint-space fallback acts in some
+    if config.get("joint_velocity_limit_scale", 1.0) <= 0.3:
+        assert limited > cases // 4  # the speed limit binds in many
+
+
+def test_trajectories_agree_step_by_step(monkeypatch):
+    """Both controllers run the same 200 steps (1 s) on their own, each feeding its own
+    Δ-rule history to its next step: a reference that drives both hands through the
+    chest (pairs inside d_c, penetrating, the fallback acting) and out again, with a
+    velocity limit; q, q̇, W and the history after every step agree."""
+    compiled, reference = _controllers(monkeypatch, "hybrid", joint_velocity_limit_scale=0.5)
+    nt = len(compiled.task_names)
+    wrists = [i for i, name in enumerate(compiled.task_names) if "wrist" in name]
+    context = compiled.kinematics.robot_diagram.CreateDefaultContext()
+    compiled.kinematics.set_positions(context, compiled.robot.q_neutral)
+    x0 = compiled.kinematics.task_positions(context)
+    runs = []
+    for clik in (compiled, reference):
+        simulator, ctx = _simulator(clik)
+        runs.append((clik, simulator, ctx))
+    inside = 0
+    for step in range(200):
+        t = step * compiled.period
+        x_ref = x0.copy()
+        phase = np.sin(np.pi * t)  # 0 → 1 → 0: into the chest and back out
+        x_ref[wrists] = (1 - phase) * x0[wrists] + phase * (CHEST + [0.05, 0.0, 0.0])
+        x_ref = x_ref.reshape(-1)
+        if step % 37 == 5:
+            x_ref[3 * (step % nt)] = np.nan
+        x_dot_ref = np.zeros(3 * nt)
+        outs = []
+        for clik, simulator, ctx in runs:
+            clik.get_reference_position_input_port().FixValue(ctx, x_ref)
+            clik.get_reference_velocity_input_port().FixValue(ctx, x_dot_ref)
+            simulator.AdvanceTo(t + 0.5 * clik.period)
+            outs.append(({name: clik.GetOutputPort(name).Eval(ctx).copy() for name in OUTPUTS},
+                         _history(clik, ctx)))
+        (a, history_a), (b, history_b) = outs
+        assert a["counters"][0] == step + 1
+        _compare_run(a, b, history_a, history_b)
+        inside += int((a["pair_distance"] < 0.025).sum())
+    assert inside > 50
+    assert compiled.native_deferrals == 0
+
+
+def _compare_run(a, b, history_a, history_b):
+    """As :func:`_compare`, for two runs whose states differ by the rounding of all their
+    earlier steps too (q to 1e-8 rad after 200 steps)."""
+    np.testing.assert_allclose(a["commanded_position"], b["commanded_position"], atol=1e-8)
+    np.testing.assert_allclose(a["commanded_velocity"], b["commanded_velocity"], atol=1e-5)
+    np.testing.assert_allclose(a["weights"], b["weights"], rtol=1e-6)
+    np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
+    for x, y in zip(history_a, history_b, strict=True):
+        np.testing.assert_array_equal(x != 0, y != 0)
+        np.testing.assert_allclose(x, y, rtol=1e-6)
+
+
+def test_pure_python_selects_the_numpy_update():
+    """CCLIK_DRAKE_PURE_PYTHON=1 turns the kernels off: hybrid runs the numpy update."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from cclik_drake.core.methods import MethodConfig\n"
+            "from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, "
+            "make_constrained_clik\n"
+            "c = make_constrained_clik(config=ConstrainedClikConfig("
+            "method=MethodConfig(name='hybrid')))\n"
+            "print(c._native_paper_step is None)\n")
+    env = dict(os.environ, CCLIK_DRAKE_PURE_PYTHON="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == "True"
+
+
+@pytest.mark.parametrize("change", [
+    {"delta_rule": "predicted_motion"}, {"max_damping": 0.1}, {"damping": 0.0},
+])
+def test_unsupported_configs_use_the_numpy_update(change):
+    config = MethodConfig(name="hybrid")
+    if "delta_rule" in change:
+        config.weighting.delta_rule = change["delta_rule"]
+    else:
+        for key, value in change.items():
+            setattr(config.clik, key, value)
+    clik = make_constrained_clik(config=ConstrainedClikConfig(method=config))
+    assert clik._native_paper_step is None
+
+
+def test_compiled_least_distance_equals_the_numpy_program():
+    """The kernel's least-distance program (NNLS, polish) against
+    core/virtual_surface.py: _least_distance on random feasible and infeasible ones."""
+    from cclik_drake.core.virtual_surface import _least_distance
+
+    rng = np.random.default_rng(5)
+    solved = 0
+    for trial in range(200):
+        p, n = int(rng.integers(1, 8)), int(rng.integers(1, 6))
+        G = rng.normal(size=(p, n)) * 10.0 ** rng.uniform(-3, 3, size=(p, 1))
+        h = rng.normal(size=p)
+        if trial % 5 == 0 and p >= 2:  # two opposite rows that cannot both hold
+            G[1] = -G[0]
+            h[:2] = 1.0
+        x = _least_distance(G, h)
+        y = kernels.native.least_distance(G, h)
+        assert (x is None) == (y is None), trial
+        if x is not None:
+            solved += 1
+            np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    assert 50 < solved < 200
