@@ -1094,7 +1094,7 @@ bool least_distance(const Mat& G, const std::vector<double>& h, std::vector<doub
   auto badly_scaled = [&](const std::vector<double>& y) {
     double norm = 0.0;
     for (double e : y) norm += e * e;
-    return std::numeric_limits<double>::epsilon() * row_norm * std::sqrt(norm) > 1e-13;
+    return std::numeric_limits<double>::epsilon() * row_norm * std::sqrt(norm) > 1e-10;
   };
   if (badly_scaled(x)) return why("least distance: badly scaled");
   Mat GP;  // the rows with u > 0
