@@ -4,7 +4,10 @@ They compute what numpy functions of this package compute, faster on the small m
 of one controller step: the forward kinematics, the descriptor and witness-point Jacobians
 from the joint axes and the distance gradients (:mod:`cclik_drake.core.joint_axes`, used
 by ``RobotKinematics.evaluate``; ``docs/method.md`` (M2)-(M3), (M14)) and the
-``constrained_qp`` problem (:func:`cclik_drake.core.constrained_qp.build_qp`, (M35)). The numpy
+``constrained_qp`` problem (:func:`cclik_drake.core.constrained_qp.build_qp`, (M35)), and
+the whole controller update of ``constrained_qp`` and of the paper's ``hybrid``,
+``weighting``, ``virtual_surface`` and ``clik`` (``QpControllerStep``,
+``PaperControllerStep``; ``ConstrainedClik`` says which configs keep numpy). The numpy
 code stays the reference: the tests compare the two, and it runs wherever the kernels are
 missing (no C++ compiler at install) or turned off with ``CCLIK_DRAKE_PURE_PYTHON=1``.
 """
