@@ -59,6 +59,10 @@ def _step(clik, q, qdot_prev, x_ref, x_dot_ref, history):
     simulator, context = _simulator(clik)
     clik.get_reference_position_input_port().FixValue(context, x_ref)
     clik.get_reference_velocity_input_port().FixValue(context, x_dot_ref)
+    if clik.config.feedback_from_measured:  # closed on a measured q near the state's
+        q_measured = np.clip(q + 1e-3, clik.robot.q_lower, clik.robot.q_upper)
+        clik.get_measured_state_input_port().FixValue(
+            context, np.concatenate([q_measured, np.zeros(q.size)]))
     clik.set_initial_positions(context, q)
     context.get_mutable_discrete_state(clik._qdot_index).SetFromVector(qdot_prev)
     context.get_mutable_discrete_state(clik._history_H_index).SetFromVector(history[0])
@@ -144,6 +148,7 @@ def _compare(a, b, history_a, history_b):
     ("hybrid", {}), ("hybrid", {"num_tasks": 4}), ("hybrid", {"joint_velocity_limit_scale": 0.0}),
     ("hybrid", {"joint_velocity_limit_scale": 0.3, "num_tasks": 4}),
     ("hybrid", {"joint_velocity_limit_scale": 0.3}),
+    ("hybrid", {"feedback_from_measured": True}),
     ("weighting", {"joint_velocity_limit_scale": 0.3}), ("virtual_surface", {}), ("clik", {}),
 ])
 def test_compiled_update_equals_the_numpy_update(monkeypatch, method, config):
@@ -216,7 +221,6 @@ def test_interchangeable_step_by_step_along_a_trajectory(monkeypatch):
         _compare(a, b, history_a, history_b)
         inside += int((a["pair_distance"] < 0.025).sum())
     assert inside > 50
-    print("deferred", compiled.native_deferrals, "fallbacks", a["counters"][2])
 
 
 def _compare_history(history_a, history_b, rtol):
@@ -229,6 +233,22 @@ def _compare_history(history_a, history_b, rtol):
         np.testing.assert_array_equal(x[:, 0], y[:, 0])
         scale = np.abs(y[:, 1:]).max(axis=1, keepdims=True)
         assert np.all(np.abs(x[:, 1:] - y[:, 1:]) <= rtol * scale), (x, y)
+
+
+def test_non_finite_kinematics_defer_to_numpy(monkeypatch):
+    """A NaN joint position (Drake's SetPositions refuses one, so the kernel is called
+    directly) is clik_step's non-finite input: the kernel defers the step to numpy, whose
+    guard commands zero velocity."""
+    compiled, _ = _controllers(monkeypatch)
+    n, nt, np_ = compiled._n, len(compiled.task_names), compiled._np
+    q = compiled.robot.q_neutral.copy()
+    q[3] = np.nan
+    empty = np.empty(0)
+    flags, *rest = compiled._native_paper_step.step(
+        q, np.zeros(3 * nt), np.zeros(3 * nt), empty, empty, empty, empty, empty,
+        np.zeros(1 + n), np.zeros(np_ * (1 + n)))
+    assert flags & kernels.native.DEFER and all(x is None for x in rest)
+    assert kernels.native.PaperControllerStep.last_deferral() == "non-finite input"
 
 
 def test_pure_python_selects_the_numpy_update():
