@@ -1111,8 +1111,16 @@ bool least_distance(const Mat& G, const std::vector<double>& h, std::vector<doub
     std::vector<double> polished;
     if (!min_norm_solve(GP, hP, polished)) return false;
     const int accept = meets(polished, 1e-12);
-    if (accept == 0) return why("least distance: polish undecided");
-    if (accept > 0) x = polished;
+    if (accept == 0) {
+      // Undecided, numpy may keep either; that matters only if the two differ.
+      double diff = 0.0, size = 1.0;
+      for (i64 i = 0; i < n; ++i) {
+        diff = std::max(diff, std::abs(polished[i] - x[i]));
+        size = std::max(size, std::abs(x[i]));
+      }
+      if (diff > 1e-12 * size) return why("least distance: polish undecided");
+    }
+    if (accept >= 0) x = polished;
   }
   const int feasible = meets(x, 1e-9);
   if (feasible == 0) return why("least distance: feasibility undecided");
