@@ -311,3 +311,22 @@ def test_compiled_least_distance_equals_the_numpy_program():
             np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-12 * np.abs(x).max(),
                                        err_msg=str(trial))
     assert solved > 150 and infeasible > 30 and deferred < 15, (solved, infeasible, deferred)
+
+
+def test_compiled_nnls_equals_scipy():
+    """The kernel's Lawson-Hanson NNLS against scipy.optimize.nnls: the same residual
+    E u − f (unique, the projection of f onto the cone of E's columns) and, where E has
+    full column rank (u unique), the same u."""
+    from scipy.optimize import nnls
+
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        M, N = int(rng.integers(1, 9)), int(rng.integers(1, 9))
+        E = rng.normal(size=(M, N)) * 10.0 ** rng.uniform(-2, 2, size=(1, N))
+        f = rng.normal(size=M)
+        u, _ = nnls(E, f)
+        u_native = kernels.native.nnls(E, f)
+        assert u_native is not None and (u_native >= 0).all()
+        np.testing.assert_allclose(E @ u_native - f, E @ u - f, rtol=0, atol=1e-10)
+        if N <= M:
+            np.testing.assert_allclose(u_native, u, rtol=1e-8, atol=1e-12 * np.abs(u).max())

@@ -140,10 +140,13 @@ class ConstrainedClik(JointPositionController):
     paper's methods use it at every config but these, which run the numpy update:
     ``clik.max_damping > 0`` (the SVD damping schedule), ``clik.damping == 0`` (SVD
     pseudo-inverse) and ``weighting.delta_rule = "predicted_motion"``; and a method
-    registered under one of those names by another class. A step on a rare branch the
-    kernel does not have (non-finite values, a negligible damping, an infeasible
-    least-distance program of the virtual surface and its least-squares fallbacks, a zero
-    distance gradient in need of correction) is recomputed by the numpy update.
+    registered under one of those names by another class (decided here, at
+    construction). A step on a rare branch the kernel does not have (non-finite values, a
+    negligible damping, an infeasible least-distance program of the virtual surface and
+    its least-squares fallbacks, a zero distance gradient in need of correction) or whose
+    numpy answer hangs on numpy's own rounding (a least-distance decision at its
+    threshold, a badly scaled program) is recomputed by the numpy update
+    (:attr:`native_deferrals` counts them).
 
     Every output is finite whatever the inputs: a descriptor whose reference position or
     velocity is NaN/inf is held where it is (its error and feed-forward are zeroed for
