@@ -968,7 +968,16 @@ bool nnls(const Mat& E, const std::vector<double>& f, std::vector<double>& u) {
   dual();
   const i64 max_iterations = 3 * N;
   i64 iterations = 0;
+  double f_norm = 0.0;
+  for (double e : f) f_norm += e * e;
+  f_norm = std::sqrt(f_norm);
   while (true) {
+    // Optimal once f is reached (M independent passive columns, or a rounding-level
+    // residual: the least-squares minimum 0).
+    if (static_cast<i64>(std::count(passive.begin(), passive.end(), 1)) == M ||
+        residual_norm <= 1e-15 * f_norm) {
+      return true;
+    }
     i64 t = -1;
     for (i64 j = 0; j < N; ++j) {
       if (!passive[j] && w[j] > tol * column_norm[j] * residual_norm &&
