@@ -1254,21 +1254,62 @@ class PaperControllerStep {
                  const Index& active, const Index& swapped, const Array& p_ACa,
                  const Array& nhat, const Array& distance, const Array& history_H,
                  const Array& history_P) {
+    const i64 k = active.size();
+    require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
+                nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
+    sort_pairs(active, swapped, p_ACa, nhat, distance);
+    return run(q, x_ref, x_dot_ref, history_H, history_P);
+  }
+
+  // step with the close pairs as RobotKinematics._close_results gives them, a list of
+  // (pair index, swapped, Drake's SignedDistancePair) sorted by pair index: their witness
+  // point p_ACa, normal nhat_BA_W and distance are read here (saves building the lists).
+  py::tuple step_results(const Array& q, const Array& x_ref, const Array& x_dot_ref,
+                         const py::list& close, const Array& history_H,
+                         const Array& history_P) {
+    const i64 k = close.size();
+    active_k_.resize(k);
+    swapped_k_.resize(k);
+    p_ACa_k_.resize(3 * k);
+    nhat_k_.resize(3 * k);
+    distance_k_.resize(k);
+    i64 previous = -1;
+    for (i64 i = 0; i < k; ++i) {
+      const py::tuple item = close[i].cast<py::tuple>();
+      const i64 pair = item[0].cast<i64>();
+      require(pair > previous && pair < axes_.num_pairs, "close: by pair index, in range");
+      previous = pair;
+      active_k_[i] = pair;
+      swapped_k_[i] = item[1].cast<bool>();
+      const py::handle result = item[2];
+      const Array p = result.attr("p_ACa").cast<Array>();
+      const Array normal = result.attr("nhat_BA_W").cast<Array>();
+      require(p.size() == 3 && normal.size() == 3, "p_ACa, nhat_BA_W: 3-vectors");
+      for (int c = 0; c < 3; ++c) {
+        p_ACa_k_[3 * i + c] = p.data()[c];
+        nhat_k_[3 * i + c] = normal.data()[c];
+      }
+      distance_k_[i] = result.attr("distance").cast<double>();
+    }
+    return run(q, x_ref, x_dot_ref, history_H, history_P);
+  }
+
+ private:
+  // The update on the close pairs in the *_k_ work arrays (see step).
+  py::tuple run(const Array& q, const Array& x_ref, const Array& x_dot_ref,
+                const Array& history_H, const Array& history_P) {
     const i64 n = n_, nt = axes_.nt, m = 3 * nt, np_ = axes_.num_pairs;
     require(q.size() == n, "q: (n,)");
     require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
     require(history_H.size() == 1 + n && history_P.size() == np_ * (1 + n),
             "history_H (1 + n,), history_P (np (1 + n),)");
-    const i64 k = active.size();
-    require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
-                nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
+    const i64 k = active_k_.size();
     defer_reason = "";
     auto deferred = [](const char* reason = nullptr) {
       if (reason != nullptr) defer_reason = reason;
       return py::make_tuple(kDefer, py::none(), py::none(), py::none(), py::none(),
                             py::none(), py::none());
     };
-    sort_pairs(active, swapped, p_ACa, nhat, distance);
     const double* qd = q.data();
     forward_kinematics(tree_, qd, X_.data());
     world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
@@ -1358,7 +1399,6 @@ class PaperControllerStep {
                           hist_P_out);
   }
 
- private:
   // The close pairs by pair index (RobotKinematics' order), into the *_k_ work arrays.
   void sort_pairs(const Index& active, const Index& swapped, const Array& p_ACa,
                   const Array& nhat, const Array& distance) {
@@ -1988,6 +2028,7 @@ PYBIND11_MODULE(_kernels, module) {
                     const Array&, const Array&, const Array&, const Index&, const Index&,
                     const Index&, const py::dict&>())
       .def("step", &PaperControllerStep::step)
+      .def("step_results", &PaperControllerStep::step_results)
       .def_static("last_deferral", [] { return std::string(defer_reason); },
                   "Why the last step deferred to the numpy update (empty if it did not).");
 }

@@ -436,12 +436,13 @@ class ConstrainedClik(JointPositionController):
             x_dot_ref = self._reference_velocity.Eval(context)
         else:
             q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
-        distance, active, swapped, p_ACa, nhat, close = self._kin.close_pairs(
+        distance, close = self._kin.close_results(
             robot_context, jacobian_distance=self._jacobian_distance,
             max_distance=self._query_distance)
-        flags, q_next, qdot, error, w, history_H, history_P = self._native_paper_step.step(
-            q, x_ref, x_dot_ref, active, swapped, p_ACa, nhat, close,
-            discrete.value(self._history_H_index), discrete.value(self._history_P_index))
+        flags, q_next, qdot, error, w, history_H, history_P = \
+            self._native_paper_step.step_results(
+                q, x_ref, x_dot_ref, close, discrete.value(self._history_H_index),
+                discrete.value(self._history_P_index))
         native = kernels.native
         if flags & native.DEFER:
             self.native_deferrals += 1
