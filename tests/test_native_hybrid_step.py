@@ -251,6 +251,31 @@ def test_non_finite_kinematics_defer_to_numpy(monkeypatch):
     assert kernels.native.PaperControllerStep.last_deferral() == "non-finite input"
 
 
+def test_both_entry_points_agree(monkeypatch):
+    """PaperControllerStep.step (the close pairs as arrays, any order) and step_results
+    (Drake's results, as the controller passes them) compute the same update."""
+    compiled, _ = _controllers(monkeypatch)
+    kin, n, nt = compiled.kinematics, compiled._n, len(compiled.task_names)
+    context = kin.robot_diagram.CreateDefaultContext()
+    q = compiled.robot.q_neutral + 0.05
+    kin.set_positions(context, q)
+    x_ref = kin.task_positions(context).reshape(-1) + 0.02
+    x_dot_ref = np.zeros(3 * nt)
+    history = (np.zeros(1 + n), np.zeros(compiled._np * (1 + n)))
+    distance, close = kin.close_results(context, jacobian_distance=0.15, max_distance=0.15)
+    assert len(close) > 3
+    a = compiled._native_paper_step.step_results(q, x_ref, x_dot_ref, close, *history)
+    reverse = close[::-1]  # any order: step sorts by pair index
+    b = compiled._native_paper_step.step(
+        q, x_ref, x_dot_ref, [c[0] for c in reverse], [c[1] for c in reverse],
+        [c[2].p_ACa for c in reverse], [c[2].nhat_BA_W for c in reverse],
+        [c[2].distance for c in reverse], *history)
+    assert a[0] == b[0] and not a[0] & kernels.native.DEFER, \
+        kernels.native.PaperControllerStep.last_deferral()
+    for x, y in zip(a[1:], b[1:], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_pure_python_selects_the_numpy_update():
     """CCLIK_DRAKE_PURE_PYTHON=1 turns the kernels off: hybrid runs the numpy update."""
     import os
