@@ -1241,7 +1241,8 @@ class PaperControllerStep {
     // (core/collision_weighting.py: collision_potential_derivative), constants of it.
     const double fl = c_.distance_floor;
     p_floor_ = c_.rho * std::exp(-c_.alpha * fl) * std::pow(fl, -c_.beta);
-    curvature_ = p_floor_ * (std::pow(c_.beta / fl + c_.alpha, 2.0) + c_.beta / std::pow(fl, 2.0));
+    curvature_ =
+        p_floor_ * (std::pow(c_.beta / fl + c_.alpha, 2.0) + c_.beta / std::pow(fl, 2.0));
     X_.resize(16 * tree_.nb);
   }
 
@@ -1469,8 +1470,8 @@ class PaperControllerStep {
         hist_H[1 + i] = g;
       }
     }
-    // Eqs 16, 20-21: W_COL_j per pair from |∂P_j/∂q| = |∂P/∂d ∂d_j/∂q| against the pair's
-    // own history (none counts as approaching); the sum of the near pairs' W_COL_j.
+    // Eqs 16, 20-21: W_COL_j per pair from |∂P_j/∂q| = |∂P/∂d ∂d_j/∂q| against the
+    // pair's own history (none counts as approaching); the sum of the near pairs' W_COL_j.
     col_sum_.assign(n, 0.0);
     i64 near = 0;
     for (i64 j = 0; j < k; ++j) {
@@ -1530,7 +1531,9 @@ class PaperControllerStep {
       }
     }
     const double lam2 = lam * lam;
-    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) return why("damped solve: negligible damping (SVD)");
+    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) {
+      return why("damped solve: negligible damping (SVD)");
+    }
     if (m <= nf) {  // (Ĵ Ĵᵀ + λ² I) z = b, y = Ĵᵀ z
       normal_rows(m, nf, lam2);
       if (!cholesky(N_, m)) return false;
@@ -1596,7 +1599,9 @@ class PaperControllerStep {
       }
     }
     const double lam2 = lam * lam;
-    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) return why("damped pinv: negligible damping (SVD)");
+    if (lam == 0.0 || lam2 <= kNegligibleDamping * frobenius) {
+      return why("damped pinv: negligible damping (SVD)");
+    }
     if (m <= n) {  // Ĵ* = ((Ĵ Ĵᵀ + λ² I)^-1 Ĵ)ᵀ
       normal_rows(m, n, lam2);
       if (!cholesky(N_, m)) return false;
