@@ -51,7 +51,7 @@ def _step(clik, q, qdot_prev, x_ref, x_dot_ref):
     context.get_mutable_discrete_state(clik._qdot_index).SetFromVector(qdot_prev)
     simulator.AdvanceTo(0.5 * clik.period)  # the update at t = 0, only that one
     out = {name: clik.GetOutputPort(name).Eval(context).copy()
-           for name in ("commanded_position", "commanded_velocity", "task_error",
+           for name in ("commanded_position", "commanded_velocity", "task_error", "weights",
                         "pair_distance", "counters")}
     assert out["counters"][0] == 1
     return out
@@ -229,16 +229,18 @@ def test_pair_bounds_never_exceed_drakes_distances(name, model):
     assert within > 0 and np.isfinite(finite).mean() > 0.5  # the bounds are not all -inf
 
 
-@pytest.mark.parametrize("config", [{}, {"num_tasks": 8}])
-def test_one_pair_queries_equal_the_broad_phase_query(monkeypatch, config):
-    """step_query's one-pair queries and Drake's broad-phase query give the same step."""
-    from cclik_drake.systems import constrained_clik as module
-
+@pytest.mark.parametrize("method,config", [("constrained_qp", {}),
+                                           ("constrained_qp", {"num_tasks": 8}),
+                                           ("hybrid", {}), ("hybrid", {"num_tasks": 8})])
+def test_one_pair_queries_equal_the_broad_phase_query(method, config):
+    """The compiled steps' one-pair queries and Drake's broad-phase query give the same
+    step (constrained_qp's QpControllerStep, hybrid's PaperControllerStep)."""
     one_by_one = make_constrained_clik(config=ConstrainedClikConfig(
-        method=MethodConfig(name="constrained_qp"), **config))
-    monkeypatch.setattr(module, "_MAX_SINGLE_PAIR_QUERIES", -1)  # always the broad phase
+        method=MethodConfig(name=method), **config))
     broad = make_constrained_clik(config=ConstrainedClikConfig(
-        method=MethodConfig(name="constrained_qp"), **config))
+        method=MethodConfig(name=method), **config))
+    assert one_by_one._pair_queries is not None
+    broad._pair_queries = broad.kinematics.pair_queries(-1)  # always the broad phase
     rng = np.random.default_rng(8)
     close = 0
     for q, qdot_prev, x_ref, x_dot_ref in _cases(one_by_one, rng, 16):
@@ -249,6 +251,7 @@ def test_one_pair_queries_equal_the_broad_phase_query(monkeypatch, config):
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
         np.testing.assert_array_equal(a["counters"][:3], b["counters"][:3])
         close += int((a["pair_distance"] < 0.06).sum())
+        assert broad.native_deferrals == one_by_one.native_deferrals
     assert close > 10
 
 
