@@ -12,12 +12,11 @@ from pydrake.systems.framework import DiagramBuilder
 from cclik_drake.core import kernels
 from cclik_drake.core.methods import MethodConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
+from tests.native_cases import CHEST, native_cases
 
 pytestmark = pytest.mark.skipif(not kernels.available,
                                 reason="the compiled kernels are off or missing")
 
-# Chest centre, a point the hands reach into (pairs inside the critical distance) [m].
-CHEST = np.array([0.04, 0.0, 0.97])
 OUTPUTS = ("commanded_position", "commanded_velocity", "task_error", "pair_distance",
            "weights", "counters")
 
@@ -73,36 +72,6 @@ def _step(clik, q, qdot_prev, x_ref, x_dot_ref, history):
     return out, _history(clik, context)
 
 
-def _cases(clik, rng, count):
-    """Random poses around neutral, references pulling the hands into the chest (pairs
-    inside the critical distance and penetrating), poses on and beyond joint limits, and
-    references with non-finite entries."""
-    robot = clik.robot
-    n, nt = robot.plant.num_positions(), len(clik.task_names)
-    lower = np.where(np.isfinite(robot.q_lower), robot.q_lower, -1.0)
-    upper = np.where(np.isfinite(robot.q_upper), robot.q_upper, 1.0)
-    wrists = [i for i, name in enumerate(clik.task_names) if "wrist" in name]
-    for case in range(count):
-        q = np.clip(robot.q_neutral + rng.normal(size=n) * 0.4, lower, upper)
-        if case % 4 == 1:  # at a joint limit, and near another one
-            j, i = rng.choice(n, size=2, replace=False)
-            q[j] = upper[j]
-            q[i] = lower[i] + 1e-3 * (upper[i] - lower[i])
-        context = clik.kinematics.robot_diagram.CreateDefaultContext()
-        clik.kinematics.set_positions(context, q)
-        x = clik.kinematics.task_positions(context)
-        x_ref = x + rng.normal(size=x.shape) * 0.05
-        if case % 2 == 0:
-            x_ref[wrists] = CHEST + rng.normal(size=(len(wrists), 3)) * 0.03
-        x_dot_ref = rng.normal(size=3 * nt) * 0.5
-        x_ref = x_ref.reshape(-1)
-        if case % 5 == 3:
-            x_ref[3 * rng.integers(nt)] = np.nan  # a descriptor held
-        if case % 5 == 4:
-            x_dot_ref[3 * rng.integers(nt) + 1] = np.inf  # a feed-forward dropped
-        yield q, rng.normal(size=n), x_ref, x_dot_ref
-
-
 def _previous_history(reference, q, x_ref, x_dot_ref, rng):
     """The history a numpy step leaves at a pose near q (so the Δ rules compare against
     a real previous step; a case with an even seed starts without history)."""
@@ -156,7 +125,7 @@ def test_compiled_update_equals_the_numpy_update(monkeypatch, method, config):
     rng = np.random.default_rng(11)
     inside = native_fallbacks = limited = native = 0
     cases = 24
-    for q, qdot_prev, x_ref, x_dot_ref in _cases(compiled, rng, cases):
+    for q, qdot_prev, x_ref, x_dot_ref in native_cases(compiled, rng, cases):
         history = _previous_history(reference, q, x_ref, x_dot_ref, rng)
         deferred = compiled.native_deferrals
         a, history_a = _step(compiled, q, qdot_prev, x_ref, x_dot_ref, history)
@@ -252,8 +221,9 @@ def test_non_finite_kinematics_defer_to_numpy(monkeypatch):
 
 
 def test_both_entry_points_agree(monkeypatch):
-    """PaperControllerStep.step (the close pairs as arrays, any order) and step_results
-    (Drake's results, as the controller passes them) compute the same update."""
+    """PaperControllerStep.step (the close pairs as arrays, any order) and step_query
+    (Drake's query made in the kernel, as the controller calls it) compute the same
+    update."""
     compiled, _ = _controllers(monkeypatch)
     kin, n, nt = compiled.kinematics, compiled._n, len(compiled.task_names)
     context = kin.robot_diagram.CreateDefaultContext()
@@ -262,18 +232,21 @@ def test_both_entry_points_agree(monkeypatch):
     x_ref = kin.task_positions(context).reshape(-1) + 0.02
     x_dot_ref = np.zeros(3 * nt)
     history = (np.zeros(1 + n), np.zeros(compiled._np * (1 + n)))
-    distance, close = kin.close_results(context, jacobian_distance=0.15, max_distance=0.15)
-    assert len(close) > 3
-    a = compiled._native_paper_step.step_results(q, x_ref, x_dot_ref, close, *history)
-    reverse = close[::-1]  # any order: step sorts by pair index
-    b = compiled._native_paper_step.step(
-        q, x_ref, x_dot_ref, [c[0] for c in reverse], [c[1] for c in reverse],
-        [c[2].p_ACa for c in reverse], [c[2].nhat_BA_W for c in reverse],
-        [c[2].distance for c in reverse], *history)
+    distance = np.empty(compiled._np)
+    a = compiled._native_paper_step.step_query(
+        q, x_ref, x_dot_ref, kin.query_object(context), compiled._pair_queries, 0.15, 0.15,
+        distance, *history)
+    _, active, swapped, p_ACa, nhat, close = compiled._pair_queries.query_at(
+        q, kin.query_object(context), 0.15, 0.15)
+    assert len(active) > 3
+    b = compiled._native_paper_step.step(  # any order: step sorts by pair index
+        q, x_ref, x_dot_ref, active[::-1], swapped[::-1], p_ACa[::-1], nhat[::-1],
+        close[::-1], *history)
     assert a[0] == b[0] and not a[0] & kernels.native.DEFER, \
         kernels.native.PaperControllerStep.last_deferral()
     for x, y in zip(a[1:], b[1:], strict=True):
         np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(distance, np.minimum(kin.all_distances(context), 0.15))
 
 
 def test_pure_python_selects_the_numpy_update():

@@ -12,12 +12,11 @@ from pydrake.systems.framework import DiagramBuilder
 from cclik_drake.core import kernels
 from cclik_drake.core.methods import MethodConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
+from tests.native_cases import native_cases
 
 pytestmark = pytest.mark.skipif(not kernels.available,
                                 reason="the compiled kernels are off or missing")
 
-# Chest centre, a point the hands reach into (pairs at and inside the safety distance) [m].
-CHEST = np.array([0.04, 0.0, 0.97])
 
 
 def _controllers(monkeypatch, **config):
@@ -57,34 +56,6 @@ def _step(clik, q, qdot_prev, x_ref, x_dot_ref):
     return out
 
 
-def _cases(clik, rng, count):
-    """Random poses around neutral, references pulling hands into the chest (pairs close
-    and penetrating), towards joint limits and with non-finite entries."""
-    robot = clik.robot
-    n, nt = robot.plant.num_positions(), len(clik.task_names)
-    lower = np.where(np.isfinite(robot.q_lower), robot.q_lower, -1.0)
-    upper = np.where(np.isfinite(robot.q_upper), robot.q_upper, 1.0)
-    wrists = [i for i, name in enumerate(clik.task_names) if "wrist" in name]
-    for case in range(count):
-        q = np.clip(robot.q_neutral + rng.normal(size=n) * 0.4, lower, upper)
-        if case % 4 == 1:  # on a joint limit, pushed beyond it
-            j = rng.integers(n)
-            q[j] = upper[j]
-        context = clik.kinematics.robot_diagram.CreateDefaultContext()
-        clik.kinematics.set_positions(context, q)
-        x = clik.kinematics.task_positions(context)
-        x_ref = x + rng.normal(size=x.shape) * 0.05
-        if case % 2 == 0:
-            x_ref[wrists] = CHEST + rng.normal(size=(len(wrists), 3)) * 0.03
-        x_dot_ref = rng.normal(size=3 * nt) * 0.5
-        x_ref = x_ref.reshape(-1)
-        if case % 5 == 3:
-            x_ref[3 * rng.integers(nt)] = np.nan  # a descriptor held
-        if case % 5 == 4:
-            x_dot_ref[3 * rng.integers(nt) + 1] = np.inf  # a feed-forward dropped
-        yield q, rng.normal(size=n), x_ref, x_dot_ref
-
-
 @pytest.mark.parametrize("config", [
     {}, {"num_tasks": 8}, {"joint_velocity_limit_scale": 0.0},
     {"joint_velocity_limit_scale": 0.3, "num_tasks": 8},
@@ -93,7 +64,7 @@ def test_compiled_update_equals_the_numpy_update(monkeypatch, config):
     compiled, reference = _controllers(monkeypatch, **config)
     rng = np.random.default_rng(7)
     close = clamped = 0
-    for q, qdot_prev, x_ref, x_dot_ref in _cases(compiled, rng, 16):
+    for q, qdot_prev, x_ref, x_dot_ref in native_cases(compiled, rng, 16, near_lower=False):
         a = _step(compiled, q, qdot_prev, x_ref, x_dot_ref)
         b = _step(reference, q, qdot_prev, x_ref, x_dot_ref)
         # DAQP's own tolerances (primal 1e-6) leave the two builds' velocities on an
@@ -243,7 +214,7 @@ def test_one_pair_queries_equal_the_broad_phase_query(method, config):
     broad._pair_queries = broad.kinematics.pair_queries(-1)  # always the broad phase
     rng = np.random.default_rng(8)
     close = 0
-    for q, qdot_prev, x_ref, x_dot_ref in _cases(one_by_one, rng, 16):
+    for q, qdot_prev, x_ref, x_dot_ref in native_cases(one_by_one, rng, 16, near_lower=False):
         a = _step(one_by_one, q, qdot_prev, x_ref, x_dot_ref)
         b = _step(broad, q, qdot_prev, x_ref, x_dot_ref)
         for key in a:
@@ -266,7 +237,7 @@ def test_pair_queries_equal_the_python_reading_of_drakes_query(max_single):
     context = kin.robot_diagram.CreateDefaultContext()
     rng = np.random.default_rng(9)
     found = 0
-    for q, *_ in _cases(clik, rng, 24):
+    for q, *_ in native_cases(clik, rng, 24, near_lower=False):
         kin.set_positions(context, q)
         for reach in (0.06, 0.15):
             d, active, swapped, p_ACa, nhat, close = queries.query_at(

@@ -670,6 +670,43 @@ struct ClosePairs {
   std::vector<double> p_ACa, nhat, distance;
 };
 
+// The close pairs of a step in pair-index order (as RobotKinematics sorts them; the order
+// of the collision rows decides DAQP's exact iterates and the sums' rounding): what
+// world_kinematics_into and the steps read.
+struct PackedPairs {
+  std::vector<i64> order, active, swapped;
+  std::vector<double> p_ACa, nhat, distance;
+
+  // The k close pairs of any order into the arrays; pair indices must be in [0, np).
+  void pack(i64 num_pairs, i64 k, const i64* act, const i64* swap, const double* p,
+            const double* n, const double* d) {
+    for (i64 i = 0; i < k; ++i) require(act[i] >= 0 && act[i] < num_pairs, "active: out of range");
+    order.resize(k);
+    std::iota(order.begin(), order.end(), i64{0});
+    std::stable_sort(order.begin(), order.end(), [act](i64 x, i64 y) { return act[x] < act[y]; });
+    active.resize(k);
+    swapped.resize(k);
+    p_ACa.resize(3 * k);
+    nhat.resize(3 * k);
+    distance.resize(k);
+    for (i64 i = 0; i < k; ++i) {
+      const i64 s = order[i];
+      active[i] = act[s];
+      swapped[i] = swap[s];
+      distance[i] = d[s];
+      for (int c = 0; c < 3; ++c) {
+        p_ACa[3 * i + c] = p[3 * s + c];
+        nhat[3 * i + c] = n[3 * s + c];
+      }
+    }
+  }
+
+  void pack(i64 num_pairs, const ClosePairs& close) {
+    pack(num_pairs, close.active.size(), close.active.data(), close.swapped.data(),
+         close.p_ACa.data(), close.nhat.data(), close.distance.data());
+  }
+};
+
 // The data of a writable, C-contiguous float64 array of `size` entries (an output written
 // in place, e.g. a view of a Drake state; never a silent copy).
 double* writable(py::array& a, i64 size, const char* what) {
@@ -1107,8 +1144,8 @@ class QpControllerStep {
     const i64 k = active.size();
     require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
                 nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
-    pack_close_pairs(k, active.data(), swapped.data(), p_ACa.data(), nhat.data(),
-                     distance.data());
+    packed_.pack(axes_.num_pairs, k, active.data(), swapped.data(), p_ACa.data(), nhat.data(),
+                 distance.data());
     Array q_next(n_), qdot(n_), error(3 * axes_.nt);
     forward_kinematics(tree_, q.data(), X_.data());
     const int flags = update(q.data(), qdot_prev.data(), x_ref.data(), x_dot_ref.data(), k,
@@ -1136,8 +1173,7 @@ class QpControllerStep {
     pairs.query(X_.data(), tree_.nb, query, jacobian_distance, query_distance, distance_out,
                 &close_);
     const i64 k = close_.active.size();
-    pack_close_pairs(k, close_.active.data(), close_.swapped.data(), close_.p_ACa.data(),
-                     close_.nhat.data(), close_.distance.data());
+    packed_.pack(axes_.num_pairs, close_);
     return update(q.data(), qdot_prev.data(), x_ref.data(), x_dot_ref.data(), k, q_next_out,
                   qdot_out, error_out);
   }
@@ -1150,41 +1186,13 @@ class QpControllerStep {
             "x_ref, x_dot_ref: (3 nt,)");
   }
 
-  // The k close pairs into the work arrays, in pair-index order (as RobotKinematics sorts
-  // them; the order of the collision rows decides DAQP's exact iterates).
-  void pack_close_pairs(i64 k, const i64* act, const i64* swapped, const double* p_ACa,
-                        const double* nhat, const double* distance) {
-    for (i64 i = 0; i < k; ++i) {
-      require(act[i] >= 0 && act[i] < axes_.num_pairs, "active: out of range");
-    }
-    order_k_.resize(k);
-    std::iota(order_k_.begin(), order_k_.end(), i64{0});
-    std::stable_sort(order_k_.begin(), order_k_.end(),
-                     [act](i64 x, i64 y) { return act[x] < act[y]; });
-    active_k_.resize(k);
-    swapped_k_.resize(k);
-    p_ACa_k_.resize(3 * k);
-    nhat_k_.resize(3 * k);
-    distance_k_.resize(k);
-    for (i64 i = 0; i < k; ++i) {
-      const i64 s = order_k_[i];
-      active_k_[i] = act[s];
-      swapped_k_[i] = swapped[s];
-      distance_k_[i] = distance[s];
-      for (int c = 0; c < 3; ++c) {
-        p_ACa_k_[3 * i + c] = p_ACa[3 * s + c];
-        nhat_k_[3 * i + c] = nhat[3 * s + c];
-      }
-    }
-  }
-
   // The update of the k packed close pairs, into q_next, qdot (n,) and error (3 nt,)
   // (the body poses X_ of q are computed).
   int update(const double* qd, const double* qdot_prev, const double* xr, const double* xv,
              i64 k, double* q_next, double* qdot, double* error) {
     const i64 n = n_, nt = axes_.nt, m = 3 * nt;
-    world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
-                          p_ACa_k_.data(), nhat_k_.data(), distance_k_.data(), kin_);
+    world_kinematics_into(axes_, X_.data(), k, packed_.active.data(), packed_.swapped.data(),
+                          packed_.p_ACa.data(), packed_.nhat.data(), packed_.distance.data(), kin_);
     // Task error and command v = ẋ_r + K e; a descriptor with a non-finite reference
     // position is held (no error, no feed-forward), one with a non-finite velocity alone
     // loses its feed-forward.
@@ -1207,7 +1215,7 @@ class QpControllerStep {
     const double* qdot_max = qdot_max_.size() == 0 ? nullptr : qdot_max_.data();
     const bool ok = build_qp_into(m, n, kin_.J_task.data(), v_.data(), qd, q_min_.data(),
                                   q_max_.data(), q_nominal_.data(), qdot_prev,
-                                  qdot_max, k, distance_k_.data(), kin_.gradient.data(),
+                                  qdot_max, k, packed_.distance.data(), kin_.gradient.data(),
                                   params_, qp_);
     qdot_.assign(n, 0.0);
     if (!ok) {  // only from non-finite kinematics (JᵀJ + ε I is positive definite)
@@ -1265,8 +1273,8 @@ class QpControllerStep {
   AxisTables axes_;
   i64 n_ = 0;
   // Per-step work space (reused).
-  std::vector<double> X_, v_, qdot_, lam_, p_ACa_k_, nhat_k_, distance_k_;
-  std::vector<i64> order_k_, active_k_, swapped_k_;
+  std::vector<double> X_, v_, qdot_, lam_;
+  PackedPairs packed_;
   std::vector<int> sense_;
   ClosePairs close_;
   WorldKinematics kin_;
@@ -1737,7 +1745,8 @@ class PaperControllerStep {
     const i64 k = active.size();
     require(swapped.size() == k && distance.size() == k && p_ACa.size() == 3 * k &&
                 nhat.size() == 3 * k, "pairs: active, swapped, distance (k,); p_ACa, nhat (k, 3)");
-    sort_pairs(active, swapped, p_ACa, nhat, distance);
+    packed_.pack(axes_.num_pairs, k, active.data(), swapped.data(), p_ACa.data(), nhat.data(),
+                 distance.data());
     return run(q, x_ref, x_dot_ref, history_H, history_P);
   }
 
@@ -1756,46 +1765,12 @@ class PaperControllerStep {
     forward_kinematics(tree_, q.data(), X_.data());
     pairs.query(X_.data(), tree_.nb, query, jacobian_distance, query_distance, distance_out,
                 &close_);
-    sort_pairs(close_.active.size(), close_.active.data(), close_.swapped.data(),
-               close_.p_ACa.data(), close_.nhat.data(), close_.distance.data());
-    return run(q, x_ref, x_dot_ref, history_H, history_P);
-  }
-
-  // step with the close pairs as RobotKinematics._close_results gives them, a list of
-  // (pair index, swapped, Drake's SignedDistancePair) sorted by pair index: their witness
-  // point p_ACa, normal nhat_BA_W and distance are read here (saves building the lists).
-  py::tuple step_results(const Array& q, const Array& x_ref, const Array& x_dot_ref,
-                         const py::list& close, const Array& history_H,
-                         const Array& history_P) {
-    const i64 k = close.size();
-    active_k_.resize(k);
-    swapped_k_.resize(k);
-    p_ACa_k_.resize(3 * k);
-    nhat_k_.resize(3 * k);
-    distance_k_.resize(k);
-    i64 previous = -1;
-    for (i64 i = 0; i < k; ++i) {
-      const py::tuple item = close[i].cast<py::tuple>();
-      const i64 pair = item[0].cast<i64>();
-      require(pair > previous && pair < axes_.num_pairs, "close: by pair index, in range");
-      previous = pair;
-      active_k_[i] = pair;
-      swapped_k_[i] = item[1].cast<bool>();
-      const py::handle result = item[2];
-      const Array p = result.attr("p_ACa").cast<Array>();
-      const Array normal = result.attr("nhat_BA_W").cast<Array>();
-      require(p.size() == 3 && normal.size() == 3, "p_ACa, nhat_BA_W: 3-vectors");
-      for (int c = 0; c < 3; ++c) {
-        p_ACa_k_[3 * i + c] = p.data()[c];
-        nhat_k_[3 * i + c] = normal.data()[c];
-      }
-      distance_k_[i] = result.attr("distance").cast<double>();
-    }
+    packed_.pack(axes_.num_pairs, close_);
     return run(q, x_ref, x_dot_ref, history_H, history_P);
   }
 
  private:
-  // The update on the close pairs in the *_k_ work arrays (see step).
+  // The update on the close pairs in packed_ (see step).
   py::tuple run(const Array& q, const Array& x_ref, const Array& x_dot_ref,
                 const Array& history_H, const Array& history_P) {
     const i64 n = n_, nt = axes_.nt, m = 3 * nt, np_ = axes_.num_pairs;
@@ -1803,7 +1778,7 @@ class PaperControllerStep {
     require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
     require(history_H.size() == 1 + n && history_P.size() == np_ * (1 + n),
             "history_H (1 + n,), history_P (np (1 + n),)");
-    const i64 k = active_k_.size();
+    const i64 k = packed_.active.size();
     defer_reason = "";
     auto deferred = [](const char* reason = nullptr) {
       if (reason != nullptr) defer_reason = reason;
@@ -1812,11 +1787,11 @@ class PaperControllerStep {
     };
     const double* qd = q.data();
     forward_kinematics(tree_, qd, X_.data());
-    world_kinematics_into(axes_, X_.data(), k, active_k_.data(), swapped_k_.data(),
-                          p_ACa_k_.data(), nhat_k_.data(), distance_k_.data(), kin_);
+    world_kinematics_into(axes_, X_.data(), k, packed_.active.data(), packed_.swapped.data(),
+                          packed_.p_ACa.data(), packed_.nhat.data(), packed_.distance.data(), kin_);
     const double* J = kin_.J_task.data();  // (m, n)
     const double* G = kin_.gradient.data();  // (k, n) ∂d_j/∂q (M14)
-    const double* d = distance_k_.data();
+    const double* d = packed_.distance.data();
     // Task error (M5) and reference velocity with the non-finite-reference rule of
     // ConstrainedClik._step_kinematics.
     int flags = 0;
@@ -1899,38 +1874,6 @@ class PaperControllerStep {
                           hist_P_out);
   }
 
-  // The close pairs by pair index (RobotKinematics' order), into the *_k_ work arrays.
-  void sort_pairs(const Index& active, const Index& swapped, const Array& p_ACa,
-                  const Array& nhat, const Array& distance) {
-    sort_pairs(active.size(), active.data(), swapped.data(), p_ACa.data(), nhat.data(),
-               distance.data());
-  }
-
-  void sort_pairs(i64 k, const i64* act, const i64* swapped, const double* p_ACa,
-                  const double* nhat, const double* distance) {
-    for (i64 i = 0; i < k; ++i) {
-      require(act[i] >= 0 && act[i] < axes_.num_pairs, "active: out of range");
-    }
-    order_k_.resize(k);
-    std::iota(order_k_.begin(), order_k_.end(), i64{0});
-    std::stable_sort(order_k_.begin(), order_k_.end(),
-                     [act](i64 x, i64 y) { return act[x] < act[y]; });
-    active_k_.resize(k);
-    swapped_k_.resize(k);
-    p_ACa_k_.resize(3 * k);
-    nhat_k_.resize(3 * k);
-    distance_k_.resize(k);
-    for (i64 i = 0; i < k; ++i) {
-      const i64 s = order_k_[i];
-      active_k_[i] = act[s];
-      swapped_k_[i] = swapped[s];
-      distance_k_[i] = distance[s];
-      for (int c = 0; c < 3; ++c) {
-        p_ACa_k_[3 * i + c] = p_ACa[3 * s + c];
-        nhat_k_[3 * i + c] = nhat[3 * s + c];
-      }
-    }
-  }
 
   // ∂H/∂q_i of eq 9 (Chan & Dubey) with the C¹ extension within LIMIT_MARGIN of a limit
   // (core/joint_limit_weighting.py: joint_limit_gradient); 0 for an infinite limit.
@@ -1979,7 +1922,7 @@ class PaperControllerStep {
     i64 near = 0;
     for (i64 j = 0; j < k; ++j) {
       const double slope = collision_slope(d[j]);
-      const i64 row = active_k_[j];
+      const i64 row = packed_.active[j];
       const double* previous = history_P + (1 + n) * row;
       const bool has_previous = previous[0] > 0;
       double* next = hist_P + (1 + n) * row;
@@ -2160,7 +2103,7 @@ class PaperControllerStep {
     std::vector<double>& gamma = gamma_;
     gamma.assign(nt, 0.0);  // the max of s first
     for (i64 j = 0; j < k; ++j) {
-      const i64 pair = active_k_[j];
+      const i64 pair = packed_.active[j];
       for (i64 e = target_start_[pair]; e < target_start_[pair + 1]; ++e) {
         const i64 l = target_descriptor_[e];
         gamma[l] = std::max(gamma[l], s_[j]);
@@ -2189,7 +2132,7 @@ class PaperControllerStep {
     U_.resize(m, ka);
     for (i64 a = 0; a < ka; ++a) {
       const i64 j = idx_[a];
-      const i64 pair = active_k_[j];
+      const i64 pair = packed_.active[j];
       const i64 count = target_start_[pair + 1] - target_start_[pair];
       const double* normal = &kin_.n_BA[3 * j];
       const double norm = std::sqrt(normal[0] * normal[0] + normal[1] * normal[1] +
@@ -2493,9 +2436,9 @@ class PaperControllerStep {
   AxisTables axes_;
   i64 n_ = 0;
   // Per-step work space (reused).
-  std::vector<double> X_, p_ACa_k_, nhat_k_, distance_k_;
+  std::vector<double> X_;
+  PackedPairs packed_;
   ClosePairs close_;
-  std::vector<i64> order_k_, active_k_, swapped_k_;
   WorldKinematics kin_;
   std::vector<double> xdr_, xdr_used_, gain_scale_, v_, qdot_, w_jl_, col_sum_;
   std::vector<double> scale_, Jh_, N_, z_, work_n_, s_, gamma_, v_n_, target_, b_;
@@ -2559,7 +2502,6 @@ PYBIND11_MODULE(_kernels, module) {
                     const Array&, const Array&, const Array&, const Index&, const Index&,
                     const Index&, const py::dict&>())
       .def("step", &PaperControllerStep::step)
-      .def("step_results", &PaperControllerStep::step_results)
       .def("step_query", &PaperControllerStep::step_query)
       .def_static("last_deferral", [] { return std::string(defer_reason); },
                   "Why the last step deferred to the numpy update (empty if it did not).");

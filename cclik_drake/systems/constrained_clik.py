@@ -339,20 +339,25 @@ class ConstrainedClik(JointPositionController):
             c.joint_limit_rate, c.safety_distance, c.influence_distance, c.collision_rate,
             c.collision_deceleration, self._dt, _CLAMP_COUNT_TOLERANCE)
 
+    def _read_native_inputs(self, context: Context, discrete) -> tuple:
+        """``(q, robot_context, x_ref, x_dot_ref)`` of a compiled update: ``q`` a read-only
+        view of the state (or the measured positions), written into the scratch robot
+        context."""
+        if self._measured_state is not None:
+            return self._read_step_inputs(context)
+        q = discrete.value(self._q_index)
+        robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
+            context).GetMutableValueOrThrow()
+        self._kin.set_positions(robot_context, q)
+        return (q, robot_context, self._reference_position.Eval(context),
+                self._reference_velocity.Eval(context))
+
     def _update_qp_native(self, context: Context, state: State) -> None:
         """:meth:`_update_qp` as one compiled call after Drake's query (same results up
         to rounding; the tests compare the two)."""
         started = time.perf_counter()
         discrete = context.get_discrete_state()  # the groups by index: fewer pybind calls
-        if self._measured_state is None:
-            q = discrete.value(self._q_index)  # a read-only view
-            robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
-                context).GetMutableValueOrThrow()
-            self._kin.set_positions(robot_context, q)
-            x_ref = self._reference_position.Eval(context)
-            x_dot_ref = self._reference_velocity.Eval(context)
-        else:
-            q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        q, robot_context, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
         # Drake's query made, read and used in one call that writes the next state in place.
         out = state.get_mutable_discrete_state()
         flags = self._native_step.step_query(
@@ -432,15 +437,7 @@ class ConstrainedClik(JointPositionController):
         :meth:`_update`."""
         started = time.perf_counter()
         discrete = context.get_discrete_state()
-        if self._measured_state is None:
-            q = discrete.value(self._q_index)
-            robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
-                context).GetMutableValueOrThrow()
-            self._kin.set_positions(robot_context, q)
-            x_ref = self._reference_position.Eval(context)
-            x_dot_ref = self._reference_velocity.Eval(context)
-        else:
-            q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+        q, robot_context, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
         # Drake's query made and read in the compiled step; the distances go straight into
         # the next state.
         out = state.get_mutable_discrete_state()

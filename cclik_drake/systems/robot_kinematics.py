@@ -350,14 +350,6 @@ class RobotKinematics:
             close.append(distance[index])
         return distance, active, swapped, p_ACa, nhat, close
 
-    def close_results(self, root_context: Context, *, jacobian_distance: float,
-                      max_distance: float) -> tuple[np.ndarray, list[tuple]]:
-        """Drake's query as the compiled paper step reads it: ``(distance, close)``, with
-        ``distance`` as in :meth:`close_pairs` and ``close`` the ``(pair index, swapped,
-        SignedDistancePair)`` of every pair closer than ``jacobian_distance``, by pair
-        index (the kernel reads the witness data itself)."""
-        return self._close_results(root_context, jacobian_distance, max_distance)
-
     def all_distances(self, root_context: Context) -> np.ndarray:
         """(np,) signed distance of every checked pair [m] (no witness points, no culling)."""
         results = self.query_results(root_context, np.inf)
