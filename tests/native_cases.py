@@ -4,6 +4,12 @@
 from __future__ import annotations
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from cclik_drake.core import kernels
+from cclik_drake.core.methods import MethodConfig
+from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
 
 # Chest centre, a point the hands reach into (pairs at and inside the safety distance) [m].
 CHEST = np.array([0.04, 0.0, 0.97])
@@ -41,3 +47,33 @@ def native_cases(clik, rng, count, *, near_lower: bool = True):
         if case % 5 == 4:
             x_dot_ref[3 * rng.integers(nt) + 1] = np.inf  # a feed-forward dropped
         yield q, rng.normal(size=n), x_ref, x_dot_ref
+
+
+def compiled_and_numpy(monkeypatch, method: str, **config):
+    """(compiled, numpy) controllers of the same method and config: the second built with
+    the kernels off."""
+    def make():
+        return make_constrained_clik(config=ConstrainedClikConfig(
+            method=MethodConfig(name=method), **config))
+    compiled = make()
+    monkeypatch.setattr(kernels, "native", None)
+    reference = make()
+    monkeypatch.undo()
+    assert compiled._native_step is not None or compiled._native_paper_step is not None
+    assert reference._native_step is None and reference._native_paper_step is None
+    return compiled, reference
+
+
+_DIAGRAMS: dict[int, object] = {}
+
+
+def controller_simulator(clik):
+    """A Simulator of a diagram holding ``clik`` alone (built once per controller), and
+    the controller's context in it."""
+    diagram = _DIAGRAMS.get(id(clik))
+    if diagram is None:
+        builder = DiagramBuilder()
+        builder.AddSystem(clik)
+        diagram = _DIAGRAMS[id(clik)] = builder.Build()
+    simulator = Simulator(diagram)
+    return simulator, clik.GetMyMutableContextFromRoot(simulator.get_mutable_context())

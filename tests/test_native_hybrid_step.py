@@ -6,13 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from cclik_drake.core import kernels
 from cclik_drake.core.methods import MethodConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
-from tests.native_cases import CHEST, native_cases
+from tests.native_cases import CHEST, compiled_and_numpy, controller_simulator, native_cases
 
 pytestmark = pytest.mark.skipif(not kernels.available,
                                 reason="the compiled kernels are off or missing")
@@ -23,28 +21,7 @@ OUTPUTS = ("commanded_position", "commanded_velocity", "task_error", "pair_dista
 
 def _controllers(monkeypatch, method="hybrid", **config):
     """(compiled, numpy) controllers of the same config."""
-    def make():
-        return make_constrained_clik(config=ConstrainedClikConfig(
-            method=MethodConfig(name=method), **config))
-    compiled = make()
-    monkeypatch.setattr(kernels, "native", None)
-    reference = make()
-    monkeypatch.undo()
-    assert compiled._native_paper_step is not None and reference._native_paper_step is None
-    return compiled, reference
-
-
-_DIAGRAMS: dict[int, object] = {}
-
-
-def _simulator(clik):
-    diagram = _DIAGRAMS.get(id(clik))
-    if diagram is None:
-        builder = DiagramBuilder()
-        builder.AddSystem(clik)
-        diagram = _DIAGRAMS[id(clik)] = builder.Build()
-    simulator = Simulator(diagram)
-    return simulator, clik.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    return compiled_and_numpy(monkeypatch, method, **config)
 
 
 def _history(clik, context):
@@ -55,7 +32,7 @@ def _history(clik, context):
 def _step(clik, q, qdot_prev, x_ref, x_dot_ref, history):
     """One update through the ports of a built diagram: the controller's output values
     and its Δ-rule history after it."""
-    simulator, context = _simulator(clik)
+    simulator, context = controller_simulator(clik)
     clik.get_reference_position_input_port().FixValue(context, x_ref)
     clik.get_reference_velocity_input_port().FixValue(context, x_dot_ref)
     if clik.config.feedback_from_measured:  # closed on a measured q near the state's
@@ -164,8 +141,8 @@ def test_interchangeable_step_by_step_along_a_trajectory(monkeypatch):
     context = compiled.kinematics.robot_diagram.CreateDefaultContext()
     compiled.kinematics.set_positions(context, compiled.robot.q_neutral)
     x0 = compiled.kinematics.task_positions(context)
-    sim_a, ctx_a = _simulator(compiled)
-    sim_b, ctx_b = _simulator(reference)
+    sim_a, ctx_a = controller_simulator(compiled)
+    sim_b, ctx_b = controller_simulator(reference)
     inside = 0
     for step in range(200):
         t = step * compiled.period

@@ -6,13 +6,11 @@ from __future__ import annotations
 import daqp
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from cclik_drake.core import kernels
 from cclik_drake.core.methods import MethodConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
-from tests.native_cases import native_cases
+from tests.native_cases import compiled_and_numpy, controller_simulator, native_cases
 
 pytestmark = pytest.mark.skipif(not kernels.available,
                                 reason="the compiled kernels are off or missing")
@@ -21,29 +19,12 @@ pytestmark = pytest.mark.skipif(not kernels.available,
 
 def _controllers(monkeypatch, **config):
     """(compiled, numpy) controllers of the same config."""
-    def make():
-        return make_constrained_clik(config=ConstrainedClikConfig(
-            method=MethodConfig(name="constrained_qp"), **config))
-    compiled = make()
-    monkeypatch.setattr(kernels, "native", None)
-    reference = make()
-    monkeypatch.undo()
-    assert compiled._native_step is not None and reference._native_step is None
-    return compiled, reference
-
-
-_DIAGRAMS: dict[int, object] = {}
+    return compiled_and_numpy(monkeypatch, "constrained_qp", **config)
 
 
 def _step(clik, q, qdot_prev, x_ref, x_dot_ref):
     """One update through the ports of a built diagram; the controller's output values."""
-    diagram = _DIAGRAMS.get(id(clik))
-    if diagram is None:
-        builder = DiagramBuilder()
-        builder.AddSystem(clik)
-        diagram = _DIAGRAMS[id(clik)] = builder.Build()
-    simulator = Simulator(diagram)
-    context = clik.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    simulator, context = controller_simulator(clik)
     clik.get_reference_position_input_port().FixValue(context, x_ref)
     clik.get_reference_velocity_input_port().FixValue(context, x_dot_ref)
     clik.set_initial_positions(context, q)
