@@ -242,6 +242,8 @@ class ConstrainedClik(JointPositionController):
 
         # The QP step as one compiled call when the kernels are built (the numpy path
         # below, _update_qp, is its reference and the fallback).
+        self._plant = robot.plant
+        self._scratch_views = None  # (scratch robot context, its plant context, QueryObject)
         # Drake's query of the close pairs, made by the compiled steps (None without them):
         # one narrow-phase query per pair that its bounding capsules do not rule out. That
         # was faster than Drake's broad phase at every count measured (ASIMO, all 33 pairs:
@@ -340,29 +342,50 @@ class ConstrainedClik(JointPositionController):
             c.collision_deceleration, self._dt, _CLAMP_COUNT_TOLERANCE)
 
     def _read_native_inputs(self, context: Context, discrete) -> tuple:
-        """``(q, robot_context, x_ref, x_dot_ref)`` of a compiled update: ``q`` a read-only
+        """``(q, query_object, x_ref, x_dot_ref)`` of a compiled update: ``q`` a read-only
         view of the state (or the measured positions), written into the scratch robot
-        context."""
+        context, and the scene graph's ``QueryObject`` of that context.
+
+        The scratch context's plant context and ``QueryObject`` are looked up once per
+        system context (pydrake returns the same objects while they are held; Drake's
+        ``QueryObject`` stays valid for its context and updates poses when queried)."""
         if self._measured_state is not None:
-            return self._read_step_inputs(context)
+            q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
+            return q, self._kin.query_object(robot_context), x_ref, x_dot_ref
         q = discrete.value(self._q_index)
         robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
             context).GetMutableValueOrThrow()
-        self._kin.set_positions(robot_context, q)
-        return (q, robot_context, self._reference_position.Eval(context),
+        held = self._scratch_views
+        if held is None or held[0] is not robot_context:
+            held = self._scratch_views = (robot_context,
+                                          self._kin.plant_context(robot_context),
+                                          self._kin.query_object(robot_context))
+        self._plant.SetPositions(held[1], q)
+        return (q, held[2], self._reference_position.Eval(context),
                 self._reference_velocity.Eval(context))
+
+    def _count_step(self, out, flags: int, failed: int, started: float) -> None:
+        """The next state's counters: one more step, a clamp and a failure (``failed``,
+        the flag that counts as one) when ``flags`` has them, and the step's wall time."""
+        counters = out.get_mutable_value(self._counters_index)  # the current ones, copied
+        counters[0] += 1.0
+        if flags & kernels.native.CLAMPED:
+            counters[1] += 1.0
+        if flags & failed:
+            counters[2] += 1.0
+        counters[3] = time.perf_counter() - started
 
     def _update_qp_native(self, context: Context, state: State) -> None:
         """:meth:`_update_qp` as one compiled call after Drake's query (same results up
         to rounding; the tests compare the two)."""
         started = time.perf_counter()
         discrete = context.get_discrete_state()  # the groups by index: fewer pybind calls
-        q, robot_context, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
+        q, query_object, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
         # Drake's query made, read and used in one call that writes the next state in place.
         out = state.get_mutable_discrete_state()
         flags = self._native_step.step_query(
-            q, discrete.value(self._qdot_index), x_ref, x_dot_ref,
-            self._kin.query_object(robot_context), self._pair_queries,
+            q, discrete.value(self._qdot_index), x_ref, x_dot_ref, query_object,
+            self._pair_queries,
             self._jacobian_distance, self._query_distance,
             out.get_mutable_value(self._q_index), out.get_mutable_value(self._qdot_index),
             out.get_mutable_value(self._error_index),
@@ -375,10 +398,7 @@ class ConstrainedClik(JointPositionController):
                                   "zero joint velocity", context.get_time())
             if flags & kernels.native.CLAMPED:
                 self._log.debug("joint clamp at t=%.4f", context.get_time())
-        counters = discrete.value(self._counters_index)
-        out.set_value(self._counters_index, np.array((
-            counters[0] + 1.0, counters[1] + bool(flags & kernels.native.CLAMPED),
-            counters[2] + bool(flags & kernels.native.FAILED), time.perf_counter() - started)))
+        self._count_step(out, flags, kernels.native.FAILED, started)
 
     def _make_native_paper_step(self, method):
         """The compiled update of ``hybrid``, ``weighting``, ``virtual_surface`` or
@@ -437,14 +457,14 @@ class ConstrainedClik(JointPositionController):
         :meth:`_update`."""
         started = time.perf_counter()
         discrete = context.get_discrete_state()
-        q, robot_context, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
+        q, query_object, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
         # Drake's query made and read in the compiled step; the distances go straight into
         # the next state.
         out = state.get_mutable_discrete_state()
         flags, q_next, qdot, error, w, history_H, history_P = \
             self._native_paper_step.step_query(
-                q, x_ref, x_dot_ref, self._kin.query_object(robot_context),
-                self._pair_queries, self._jacobian_distance, self._query_distance,
+                q, x_ref, x_dot_ref, query_object, self._pair_queries,
+                self._jacobian_distance, self._query_distance,
                 out.get_mutable_value(self._distance_index),
                 discrete.value(self._history_H_index), discrete.value(self._history_P_index))
         native = kernels.native
@@ -458,16 +478,13 @@ class ConstrainedClik(JointPositionController):
             self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
         if flags & native.CLAMPED:
             self._log.debug("joint clamp at t=%.4f", context.get_time())
-        counters = discrete.value(self._counters_index)
-        out.set_value(self._counters_index, np.array((
-            counters[0] + 1.0, counters[1] + bool(flags & native.CLAMPED),
-            counters[2] + bool(flags & native.FALLBACK), time.perf_counter() - started)))
         out.set_value(self._q_index, q_next)
         out.set_value(self._qdot_index, qdot)
         out.set_value(self._error_index, error)
         out.set_value(self._weights_index, w)
         out.set_value(self._history_H_index, history_H)
         out.set_value(self._history_P_index, history_P)
+        self._count_step(out, flags, native.FALLBACK, started)
 
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule
