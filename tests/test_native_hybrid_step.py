@@ -210,9 +210,12 @@ def test_both_entry_points_agree(monkeypatch):
     x_dot_ref = np.zeros(3 * nt)
     history = (np.zeros(1 + n), np.zeros(compiled._np * (1 + n)))
     distance = np.empty(compiled._np)
-    a = compiled._native_paper_step.step_query(
+    a = [np.empty(n), np.empty(n), np.empty(3 * nt), np.empty(n), np.empty(1 + n),
+         np.empty(compiled._np * (1 + n))]
+    flags = compiled._native_paper_step.step_query(
         q, x_ref, x_dot_ref, kin.query_object(context), compiled._pair_queries, 0.15, 0.15,
-        distance, *history)
+        *history, *a[:3], distance, *a[3:])
+    a = [flags, *a]
     _, active, swapped, p_ACa, nhat, close = compiled._pair_queries.query_at(
         q, kin.query_object(context), 0.15, 0.15)
     assert len(active) > 3

@@ -1752,27 +1752,43 @@ class PaperControllerStep {
 
   // step with Drake's query made here, on `query` (the scene graph's QueryObject at q),
   // by `pairs` (PairQueries::query, pairs closer than query_distance; those closer than
-  // jacobian_distance act): every pair's distance, capped at query_distance, is written
-  // into `distance` (np,), e.g. the view of the controller's next state.
-  py::tuple step_query(const Array& q, const Array& x_ref, const Array& x_dot_ref,
-                       const py::object& query, PairQueries& pairs, double jacobian_distance,
-                       double query_distance, py::array distance, const Array& history_H,
-                       const Array& history_P) {
-    require(q.size() == n_, "q: (n,)");
-    require(pairs.num_pairs() == axes_.num_pairs, "pairs: the model's checked pairs");
-    double* distance_out = writable(distance, axes_.num_pairs,
-                                    "distance: writable float64 (np,)");
+  // jacobian_distance act), written in place, e.g. into the views of the controller's next
+  // state: q_next, qdot (n,), error (3 nt,), distance (np,: every pair's distance capped
+  // at query_distance), w (n,), next_H, next_P (as history_H, history_P). Returns the
+  // flags; with kDefer the outputs but distance are incomplete and the caller runs the
+  // numpy update (which writes all of them).
+  int step_query(const Array& q, const Array& x_ref, const Array& x_dot_ref,
+                 const py::object& query, PairQueries& pairs, double jacobian_distance,
+                 double query_distance, const Array& history_H, const Array& history_P,
+                 py::array q_next, py::array qdot, py::array error, py::array distance,
+                 py::array w, py::array next_H, py::array next_P) {
+    const i64 n = n_, np_ = axes_.num_pairs;
+    require(q.size() == n, "q: (n,)");
+    require(pairs.num_pairs() == np_, "pairs: the model's checked pairs");
+    Into into{writable(q_next, n, "q_next: writable float64 (n,)"),
+              writable(qdot, n, "qdot: writable float64 (n,)"),
+              writable(error, 3 * axes_.nt, "error: writable float64 (3 nt,)"),
+              writable(w, n, "w: writable float64 (n,)"),
+              writable(next_H, 1 + n, "next_H: writable float64 (1 + n,)"),
+              writable(next_P, np_ * (1 + n), "next_P: writable float64 (np (1 + n),)")};
+    double* distance_out = writable(distance, np_, "distance: writable float64 (np,)");
     forward_kinematics(tree_, q.data(), X_.data());
     pairs.query(X_.data(), tree_.nb, query, jacobian_distance, query_distance, distance_out,
                 &close_);
-    packed_.pack(axes_.num_pairs, close_);
-    return run(q, x_ref, x_dot_ref, history_H, history_P);
+    packed_.pack(np_, close_);
+    return run(q, x_ref, x_dot_ref, history_H, history_P, &into)[0].cast<int>();
   }
 
  private:
+  // Where run() writes its results instead of new arrays (the body poses X_ of q are then
+  // already computed).
+  struct Into {
+    double *q_next, *qdot, *error, *w, *hist_H, *hist_P;
+  };
+
   // The update on the close pairs in packed_ (see step).
   py::tuple run(const Array& q, const Array& x_ref, const Array& x_dot_ref,
-                const Array& history_H, const Array& history_P) {
+                const Array& history_H, const Array& history_P, const Into* into = nullptr) {
     const i64 n = n_, nt = axes_.nt, m = 3 * nt, np_ = axes_.num_pairs;
     require(q.size() == n, "q: (n,)");
     require(x_ref.size() == m && x_dot_ref.size() == m, "x_ref, x_dot_ref: (3 nt,)");
@@ -1786,7 +1802,7 @@ class PaperControllerStep {
                             py::none(), py::none());
     };
     const double* qd = q.data();
-    forward_kinematics(tree_, qd, X_.data());
+    if (into == nullptr) forward_kinematics(tree_, qd, X_.data());
     world_kinematics_into(axes_, X_.data(), k, packed_.active.data(), packed_.swapped.data(),
                           packed_.p_ACa.data(), packed_.nhat.data(), packed_.distance.data(), kin_);
     const double* J = kin_.J_task.data();  // (m, n)
@@ -1795,8 +1811,8 @@ class PaperControllerStep {
     // Task error (M5) and reference velocity with the non-finite-reference rule of
     // ConstrainedClik._step_kinematics.
     int flags = 0;
-    Array error_out(m);
-    double* error = error_out.mutable_data();
+    Array error_out = into ? Array() : Array(m);
+    double* error = into ? into->error : error_out.mutable_data();
     xdr_.resize(m);
     for (i64 t = 0; t < nt; ++t) {
       bool position_ok = true, velocity_ok = true;
@@ -1818,10 +1834,12 @@ class PaperControllerStep {
       return deferred("non-finite input");
     }
     // W (eqs 9-23) and the next Δ-rule history.
-    Array w_out(n), hist_H_out(1 + n), hist_P_out(np_ * (1 + n));
-    double* w = w_out.mutable_data();
-    double* hist_H = hist_H_out.mutable_data();
-    double* hist_P = hist_P_out.mutable_data();
+    Array w_out = into ? Array() : Array(n);
+    Array hist_H_out = into ? Array() : Array(1 + n);
+    Array hist_P_out = into ? Array() : Array(np_ * (1 + n));
+    double* w = into ? into->w : w_out.mutable_data();
+    double* hist_H = into ? into->hist_H : hist_H_out.mutable_data();
+    double* hist_P = into ? into->hist_P : hist_P_out.mutable_data();
     std::fill(hist_H, hist_H + 1 + n, 0.0);
     std::fill(hist_P, hist_P + np_ * (1 + n), 0.0);
     if (c_.weighted) {
@@ -1857,9 +1875,10 @@ class PaperControllerStep {
     }
     // _finish_step (M34): uniform limit, q ← q + Δt q̇, clamp to the joint limits.
     if (!qdot_max_.empty()) uniform_limit(qdot_.data(), qdot_.data());
-    Array q_next_out(n), qdot_out(n);
-    double* q_next = q_next_out.mutable_data();
-    double* qdot = qdot_out.mutable_data();
+    Array q_next_out = into ? Array() : Array(n);
+    Array qdot_out = into ? Array() : Array(n);
+    double* q_next = into ? into->q_next : q_next_out.mutable_data();
+    double* qdot = into ? into->qdot : qdot_out.mutable_data();
     bool clamped = false;
     for (i64 i = 0; i < n; ++i) {
       const double free = qd[i] + c_.dt * qdot_[i];

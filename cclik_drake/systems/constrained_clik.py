@@ -458,15 +458,16 @@ class ConstrainedClik(JointPositionController):
         started = time.perf_counter()
         discrete = context.get_discrete_state()
         q, query_object, x_ref, x_dot_ref = self._read_native_inputs(context, discrete)
-        # Drake's query made and read in the compiled step; the distances go straight into
-        # the next state.
+        # Drake's query made, read and used in one call that writes the next state in place.
         out = state.get_mutable_discrete_state()
-        flags, q_next, qdot, error, w, history_H, history_P = \
-            self._native_paper_step.step_query(
-                q, x_ref, x_dot_ref, query_object, self._pair_queries,
-                self._jacobian_distance, self._query_distance,
-                out.get_mutable_value(self._distance_index),
-                discrete.value(self._history_H_index), discrete.value(self._history_P_index))
+        view = out.get_mutable_value
+        flags = self._native_paper_step.step_query(
+            q, x_ref, x_dot_ref, query_object, self._pair_queries, self._jacobian_distance,
+            self._query_distance, discrete.value(self._history_H_index),
+            discrete.value(self._history_P_index), view(self._q_index),
+            view(self._qdot_index), view(self._error_index), view(self._distance_index),
+            view(self._weights_index), view(self._history_H_index),
+            view(self._history_P_index))
         native = kernels.native
         if flags & native.DEFER:
             self.native_deferrals += 1
@@ -478,12 +479,6 @@ class ConstrainedClik(JointPositionController):
             self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
         if flags & native.CLAMPED:
             self._log.debug("joint clamp at t=%.4f", context.get_time())
-        out.set_value(self._q_index, q_next)
-        out.set_value(self._qdot_index, qdot)
-        out.set_value(self._error_index, error)
-        out.set_value(self._weights_index, w)
-        out.set_value(self._history_H_index, history_H)
-        out.set_value(self._history_P_index, history_P)
         self._count_step(out, flags, native.FALLBACK, started)
 
     def _update_qp(self, context: Context, state: State) -> None:
