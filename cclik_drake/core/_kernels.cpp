@@ -928,7 +928,8 @@ class PairQueries {
              double query_distance, double* distance, ClosePairs* close) {
     candidates_.clear();
     for (i64 j = 0; j < num_pairs_; ++j) {
-      if (bound(j, X, nb) < query_distance) candidates_.push_back(j);
+      // A pair is skipped only when its bound proves it is beyond (a NaN bound is not).
+      if (!(bound(j, X, nb) >= query_distance)) candidates_.push_back(j);
     }
     if (static_cast<i64>(candidates_.size()) > max_single_queries_) {
       const py::list results = query.attr(pairwise_)(query_distance);

@@ -186,7 +186,13 @@ class RobotKinematics:
     def pair_queries(self, max_single_queries: int):
         """The compiled query of the close pairs (``core/_kernels.cpp``: ``PairQueries``),
         with each pair side's bounding capsule (:func:`bounding_capsule`); None without the
-        kernels or their forward kinematics."""
+        kernels or their forward kinematics.
+
+        Args:
+            max_single_queries: Above this many pairs that the capsules do not rule out,
+                Drake's broad-phase query is asked instead of one query per pair (the same
+                results; -1 always asks the broad phase, the tests' reference).
+        """
         if self.result_reader is None or self._tree is None:
             return None
         inspector = self._scene_graph.model_inspector()
@@ -372,9 +378,8 @@ class RobotKinematics:
     def query_results(self, root_context: Context, max_distance: float) -> list:
         """Drake's ``ComputeSignedDistancePairwiseClosestPoints(max_distance)`` at the
         positions of ``root_context`` (a list of ``SignedDistancePair``)."""
-        sg_context = self._scene_graph.GetMyContextFromRoot(root_context)
-        query = self._query_port.Eval(sg_context)
-        return query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        return self.query_object(root_context).ComputeSignedDistancePairwiseClosestPoints(
+            max_distance)
 
     def _unculled_order(self, results: list) -> tuple[np.ndarray, np.ndarray]:
         """For an unculled query: (pair index, swapped) of every result, read once."""
@@ -563,6 +568,8 @@ def bounding_capsule(shape) -> tuple[np.ndarray, np.ndarray, float]:
             hull = shape.GetConvexHull()
             vertices = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
         except Exception:  # noqa: BLE001 - Drake could not read the file: no bound
+            return origin, origin, np.inf
+        if len(vertices) == 0:
             return origin, origin, np.inf
         centroid = vertices.mean(axis=0)
         axis = np.linalg.svd(vertices - centroid, full_matrices=False)[2][0]
