@@ -769,15 +769,6 @@ class PairResultReader {
     }
   }
 
-  // (distance (np,), active, swapped, p_ACa (k, 3), nhat (k, 3), close distance (k,)),
-  // the close pairs in result order (for the tests and RobotKinematics.close_pairs).
-  py::tuple read_all(const py::list& results, double jacobian_distance, double cap) const {
-    Array distance(num_pairs_);
-    ClosePairs close;
-    read(results, jacobian_distance, cap, distance.mutable_data(), &close);
-    return to_tuple(distance, close);
-  }
-
   // (distance, active, swapped, p_ACa (k, 3), nhat (k, 3), close distance (k,)).
   static py::tuple to_tuple(const Array& distance, const ClosePairs& close) {
     const py::ssize_t k = static_cast<py::ssize_t>(close.active.size());
@@ -2505,7 +2496,6 @@ PYBIND11_MODULE(_kernels, module) {
       .def("query_at", &PairQueries::query_at);
   py::class_<PairResultReader>(module, "PairResultReader")
       .def(py::init<const Index&, const Index&>())
-      .def("read", &PairResultReader::read_all)
       .def("distances_by_order", &PairResultReader::distances_by_order);
   py::class_<TaskPositions>(module, "TaskPositions")
       .def(py::init<const Index&, const Index&, const Array&, const Array&, const Index&,

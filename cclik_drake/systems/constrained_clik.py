@@ -364,9 +364,19 @@ class ConstrainedClik(JointPositionController):
         return (q, held[2], self._reference_position.Eval(context),
                 self._reference_velocity.Eval(context))
 
-    def _count_step(self, out, flags: int, failed: int, started: float) -> None:
-        """The next state's counters: one more step, a clamp and a failure (``failed``,
-        the flag that counts as one) when ``flags`` has them, and the step's wall time."""
+    def _finish_native_step(self, context: Context, out, flags: int, failed: int,
+                            x_ref: np.ndarray, x_dot_ref: np.ndarray, started: float) -> None:
+        """What a compiled step's ``flags`` report (the warnings of the numpy updates) and
+        the next state's counters: one more step, a clamp and a failure (``failed``, the
+        flag that counts as one) when ``flags`` has them, and the step's wall time."""
+        native = kernels.native
+        if flags & native.NON_FINITE_REFERENCE:
+            self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
+        if flags & native.NON_FINITE_STEP:
+            self._log.warning("%s: non-finite step at t=%.4f; commanding zero joint "
+                              "velocity", self._method.name, context.get_time())
+        if flags & native.CLAMPED:
+            self._log.debug("joint clamp at t=%.4f", context.get_time())
         counters = out.get_mutable_value(self._counters_index)  # the current ones, copied
         counters[0] += 1.0
         if flags & kernels.native.CLAMPED:
@@ -390,15 +400,8 @@ class ConstrainedClik(JointPositionController):
             out.get_mutable_value(self._q_index), out.get_mutable_value(self._qdot_index),
             out.get_mutable_value(self._error_index),
             out.get_mutable_value(self._distance_index))
-        if flags:
-            if flags & kernels.native.NON_FINITE_REFERENCE:
-                self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
-            if flags & kernels.native.NON_FINITE_STEP:
-                self._log.warning("constrained_qp: non-finite step at t=%.4f; commanding "
-                                  "zero joint velocity", context.get_time())
-            if flags & kernels.native.CLAMPED:
-                self._log.debug("joint clamp at t=%.4f", context.get_time())
-        self._count_step(out, flags, kernels.native.FAILED, started)
+        self._finish_native_step(context, out, flags, kernels.native.FAILED, x_ref, x_dot_ref,
+                                 started)
 
     def _make_native_paper_step(self, method):
         """The compiled update of ``hybrid``, ``weighting``, ``virtual_surface`` or
@@ -475,11 +478,8 @@ class ConstrainedClik(JointPositionController):
                             native.PaperControllerStep.last_deferral())
             self._update_numpy(context, state, started)
             return
-        if flags & native.NON_FINITE_REFERENCE:
-            self._check_references(context.get_time(), x_ref, x_dot_ref)  # warns
-        if flags & native.CLAMPED:
-            self._log.debug("joint clamp at t=%.4f", context.get_time())
-        self._count_step(out, flags, native.FALLBACK, started)
+        self._finish_native_step(context, out, flags, native.FALLBACK, x_ref, x_dot_ref,
+                                 started)
 
     def _update_qp(self, context: Context, state: State) -> None:
         """The ``constrained_qp`` step (``core.constrained_qp``), without the Δ-rule

@@ -336,8 +336,9 @@ class RobotKinematics:
 
     def close_pairs(self, root_context: Context, *, jacobian_distance: float,
                     max_distance: float) -> tuple[np.ndarray, list, list, list, list, list]:
-        """Drake's query read once for the compiled step: ``(distance, active, swapped,
-        p_ACa, nhat_BA_W, close_distance)``.
+        """Drake's broad-phase query read in Python: ``(distance, active, swapped, p_ACa,
+        nhat_BA_W, close_distance)``, the reference the tests hold the compiled
+        ``PairQueries.query_at`` to.
 
         ``distance`` (np,) is every pair's signed distance (inf beyond ``max_distance``);
         the five lists hold, by pair index (:meth:`_close_results`), each pair closer than
