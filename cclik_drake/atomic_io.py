@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -14,8 +17,8 @@ import numpy as np
 
 from cclik_drake.exceptions import OutputFileError
 
-__all__ = ["atomic_output_path", "atomic_write_bytes", "atomic_write_text",
-           "atomic_write_with", "check_output_path", "json_safe"]
+__all__ = ["atomic_output_path", "atomic_write_bytes", "atomic_write_npz", "atomic_write_text",
+           "atomic_write_with", "check_output_path", "json_safe", "write_npz"]
 
 
 def json_safe(value: Any) -> Any:
@@ -121,3 +124,42 @@ def atomic_write_with(path: str | os.PathLike[str], writer: Callable[[Path], Non
     """Call ``writer(tmp_path)`` and atomically move the result onto ``path``."""
     with atomic_output_path(path, suffix=suffix) as tmp:
         writer(tmp)
+
+
+# Sample size and saving below which an ``.npz`` member is stored, not deflated.
+_NPZ_SAMPLE_BYTES = 1 << 16
+_NPZ_MIN_SAVING = 0.2
+
+
+def _deflates(data: bytes) -> bool:
+    """Whether deflating ``data`` saves at least ``_NPZ_MIN_SAVING`` of its size, judged
+    on a sample from its middle (fast zlib level 1)."""
+    if len(data) <= _NPZ_SAMPLE_BYTES:
+        sample = data
+    else:
+        start = (len(data) - _NPZ_SAMPLE_BYTES) // 2
+        sample = data[start:start + _NPZ_SAMPLE_BYTES]
+    return len(zlib.compress(sample, 1)) <= (1.0 - _NPZ_MIN_SAVING) * len(sample)
+
+
+def write_npz(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` as an ``.npz`` archive (not atomically; see
+    :func:`atomic_write_npz`), which ``numpy.load`` reads as it reads
+    ``numpy.savez_compressed``'s: each array is deflated when that saves at least a fifth
+    of its size (names, weights, counters, constant columns) and stored as is otherwise
+    (joint angles, positions and distances, which deflate by about a tenth at several
+    times the cost of the rest of the write)."""
+    with zipfile.ZipFile(path, "w", allowZip64=True) as archive:
+        for key, value in arrays.items():
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.asanyarray(value), allow_pickle=False)
+            data = buffer.getvalue()
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = (zipfile.ZIP_DEFLATED if _deflates(data)
+                                  else zipfile.ZIP_STORED)
+            archive.writestr(info, data)
+
+
+def atomic_write_npz(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> None:
+    """:func:`write_npz` to ``path`` atomically (a temporary file, then a rename)."""
+    atomic_write_with(path, lambda tmp: write_npz(tmp, arrays), suffix=".npz")

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from cclik_drake.atomic_io import atomic_output_path
+from cclik_drake.atomic_io import atomic_write_npz
 from cclik_drake.exceptions import CclikError, InputFileError
 
 __all__ = [
@@ -320,7 +320,8 @@ class RunRecord:
         return out
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Validate and write the record to ``path`` atomically (``np.savez_compressed``).
+        """Validate and write the record to ``path`` atomically
+        (:func:`~cclik_drake.atomic_io.atomic_write_npz`).
 
         Args:
             path: Destination, normally ``.../RUN.npz``. numpy appends ``.npz`` to names
@@ -335,8 +336,7 @@ class RunRecord:
         self.validate()
         arrays = self.to_arrays()
         target = Path(path)
-        with atomic_output_path(target, suffix=".npz") as tmp:
-            np.savez_compressed(tmp, **arrays)
+        atomic_write_npz(target, arrays)
         _log.info("wrote %s (%d frames, method %s)", target, self.num_frames, self.method)
         return target
 

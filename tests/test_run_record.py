@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cclik_drake import atomic_io
 from cclik_drake.exceptions import InputFileError
 from cclik_drake.run_record import OPTIONAL_KEYS, REQUIRED_KEYS, RunRecord, RunRecordError
 from cclik_drake.run_summary import format_summary, summarize
@@ -100,11 +101,11 @@ def test_name_without_npz_suffix_is_kept(tmp_path: Path) -> None:
 
 
 def test_failing_writer_leaves_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    def broken(file, **arrays):
+    def broken(file, arrays):
         Path(file).write_bytes(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savez_compressed", broken)
+    monkeypatch.setattr(atomic_io, "write_npz", broken)
     with pytest.raises(OSError, match="disk full"):
         make_record().save(tmp_path / "RUN.npz")
     assert list(tmp_path.iterdir()) == []
@@ -114,10 +115,10 @@ def test_failing_writer_keeps_old_file(tmp_path: Path, monkeypatch: pytest.Monke
     old = make_record(seed=1)
     old.save(tmp_path / "RUN.npz")
 
-    def broken(file, **arrays):
+    def broken(file, arrays):
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savez_compressed", broken)
+    monkeypatch.setattr(atomic_io, "write_npz", broken)
     with pytest.raises(OSError):
         make_record(seed=2).save(tmp_path / "RUN.npz")
     assert [p.name for p in tmp_path.iterdir()] == ["RUN.npz"]
@@ -338,3 +339,23 @@ def test_servo_tracking_summary_by_hand() -> None:
     assert servo.cartesian_max == pytest.approx(2e-3 * np.sqrt(3))
     assert "Servo tracking error" in format_summary(summarize(record))
     assert summarize(make_record(optional=False)).servo_tracking is None
+
+
+def test_npz_members_deflate_only_where_it_pays(tmp_path: Path) -> None:
+    """write_npz deflates what compresses (names, constant columns) and stores what does
+    not (noise-like floats); numpy reads both back exactly."""
+    import zipfile
+
+    rng = np.random.default_rng(0)
+    arrays = {"noise": rng.normal(size=(4000, 14)), "ones": np.ones((4000, 14)),
+              "names": np.array(["left_wrist", "right_wrist"] * 20), "scalar": np.array(3.5)}
+    atomic_io.atomic_write_npz(tmp_path / "x.npz", arrays)
+    with zipfile.ZipFile(tmp_path / "x.npz") as archive:
+        kinds = {info.filename: info.compress_type for info in archive.infolist()}
+    assert kinds["noise.npy"] == zipfile.ZIP_STORED
+    assert kinds["ones.npy"] == kinds["names.npy"] == zipfile.ZIP_DEFLATED
+    with np.load(tmp_path / "x.npz", allow_pickle=False) as loaded:
+        assert sorted(loaded.files) == sorted(arrays)
+        for key, value in arrays.items():
+            np.testing.assert_array_equal(loaded[key], value)
+    assert [p.name for p in tmp_path.iterdir()] == ["x.npz"]

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cclik_drake.atomic_io import atomic_output_path, atomic_write_text
+from cclik_drake.atomic_io import atomic_write_npz, atomic_write_text
 from cclik_drake.exceptions import ConfigError, ModelError
 
 __all__ = [
@@ -229,9 +229,7 @@ def write_exports(record, robot, stem: str | os.PathLike[str],
         if fmt == "csv":
             atomic_write_text(path, csv_text(record.t, record.q, base))
         elif fmt == "motion-npz":
-            arrays = motion_npz_arrays(record.t, record.q, base)
-            with atomic_output_path(path, suffix=".npz") as tmp:
-                np.savez_compressed(tmp, **arrays)
+            atomic_write_npz(path, motion_npz_arrays(record.t, record.q, base))
         else:
             raise ConfigError(f"unknown export {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
         written.append(path)

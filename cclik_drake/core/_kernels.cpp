@@ -16,9 +16,13 @@
 // - PairResultReader: Drake's SignedDistancePair results read without a Python loop (the
 //   distances of every checked pair and the close pairs' witness data).
 // - PairQueries: Drake's query of the close pairs, asking Drake's narrow phase only for
-//   the pairs whose bounding capsules come within the query distance.
+//   the pairs whose bounding capsules come within the query distance; and every pair's
+//   distance for the monitors, in closed form where the shapes allow (spheres, capsules,
+//   a sphere or capsule clear of a box or an ellipsoid), by Drake's narrow phase for the
+//   others.
 // - TaskPositions: the descriptor positions at q (what the monitors record).
 // - sosfilt: the second-order-sections filter of motion/filtering.py.
+// - parse_number_rows: the frame rows of a BVH file (motion/bvh.py: _parse_frames).
 // - QpControllerStep: one whole constrained_qp controller update after Drake's
 //   signed-distance query (systems/constrained_clik.py: ConstrainedClik._update_qp, whose
 //   numpy path it mirrors): forward kinematics, task error, Jacobians and gradients, the
@@ -34,6 +38,7 @@
 #include <pybind11/pybind11.h>
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -52,6 +57,7 @@ using Array = py::array_t<double, py::array::c_style | py::array::forcecast>;
 using Index = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
 using i64 = std::int64_t;
 constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 void require(bool ok, const char* what) {
   if (!ok) throw std::invalid_argument(what);
@@ -823,6 +829,144 @@ class PairResultReader {
   py::str id_A_, id_B_, distance_, p_ACa_, nhat_BA_W_;
 };
 
+// The distance between segment [p0, p1] and the box |x_i| <= half_i, both in the box's
+// frame (0 when they meet). The squared distance of the point at t, the sum over the axes
+// where the point is outside of (|x_i(t)| - half_i)^2, is a quadratic in t between the t
+// where a coordinate crosses a face's plane: minimised exactly on each such interval.
+double segment_box_distance(const double* p0, const double* p1, const double* half) {
+  double d[3], t[8];
+  int n = 0;
+  t[n++] = 0.0;
+  t[n++] = 1.0;
+  for (int i = 0; i < 3; ++i) {
+    d[i] = p1[i] - p0[i];
+    if (d[i] == 0.0) continue;
+    for (const double face : {-half[i], half[i]}) {
+      const double crossing = (face - p0[i]) / d[i];
+      if (crossing > 0.0 && crossing < 1.0) t[n++] = crossing;
+    }
+  }
+  std::sort(t, t + n);
+  double best = kInf;
+  for (int k = 0; k + 1 < n; ++k) {
+    const double a = t[k], b = t[k + 1], middle = 0.5 * (a + b);
+    double offset[3] = {0.0, 0.0, 0.0}, slope[3] = {0.0, 0.0, 0.0};
+    double c2 = 0.0, c1 = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      const double x = p0[i] + middle * d[i];
+      if (x > half[i]) {
+        offset[i] = p0[i] - half[i];
+      } else if (x < -half[i]) {
+        offset[i] = p0[i] + half[i];
+      } else {
+        continue;
+      }
+      slope[i] = d[i];
+      c2 += d[i] * d[i];
+      c1 += 2.0 * offset[i] * d[i];
+    }
+    const double s = c2 > 0.0 ? std::min(std::max(-c1 / (2.0 * c2), a), b) : a;
+    double gap = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      const double x = offset[i] + s * slope[i];
+      gap += x * x;
+    }
+    best = std::min(best, gap);
+  }
+  return std::sqrt(best);
+}
+
+// The distance from point y to the ellipsoid sum (x_i / a_i)^2 <= 1, both in the
+// ellipsoid's frame, and its closest point x; -1 when y is inside or on it. The closest
+// point is x_i = a_i^2 y_i / (a_i^2 + t) where t > 0 solves
+// F(t) = sum c_i / (a_i^2 + t)^2 = 1 with c_i = (a_i y_i)^2. F is convex and decreasing,
+// so Newton's iterates from a t below the root rise monotonically to it (each tangent's
+// zero stays below), to rounding; sqrt(sum c_i) - max a_i^2 is such a start.
+double point_ellipsoid_distance(const double* y, const double* a, double* x) {
+  double c[3], a2[3];
+  double inside = 0.0, sum_c = 0.0, largest = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    a2[i] = a[i] * a[i];
+    c[i] = a2[i] * y[i] * y[i];
+    inside += y[i] * y[i] / a2[i];
+    sum_c += c[i];
+    largest = std::max(largest, a2[i]);
+  }
+  if (!(inside > 1.0)) return -1.0;
+  double t = std::max(0.0, std::sqrt(sum_c) - largest);
+  for (int iteration = 0; iteration < 100; ++iteration) {
+    double f = -1.0, slope = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      const double u = 1.0 / (a2[i] + t);
+      f += c[i] * u * u;
+      slope -= 2.0 * c[i] * u * u * u;
+    }
+    if (!(f > 0.0)) break;
+    const double next = t - f / slope;
+    if (!(next > t)) break;
+    t = next;
+  }
+  double gap = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    x[i] = a2[i] * y[i] / (a2[i] + t);
+    gap += (y[i] - x[i]) * (y[i] - x[i]);
+  }
+  return std::sqrt(gap);
+}
+
+// The distance between segment [p0, p1] and the ellipsoid of semi-axes a, both in its
+// frame, or -1 when they meet. Whether they meet is exact (the ellipsoid's quadratic form
+// along the segment, minimised in closed form). The distance g(s) of the segment's point
+// at s is convex with g'(s) = (y(s) - x(s)) . (p1 - p0) / g(s) (x the closest point), so
+// its minimum is an end or the root of g', found by regula falsi (Illinois) safeguarded
+// by bisection to 1e-14 of the segment.
+double segment_ellipsoid_distance(const double* p0, const double* p1, const double* a) {
+  double d[3];
+  double c2 = 0.0, c1 = 0.0, c0 = -1.0;
+  for (int i = 0; i < 3; ++i) {
+    d[i] = p1[i] - p0[i];
+    const double w = 1.0 / (a[i] * a[i]);
+    c2 += w * d[i] * d[i];
+    c1 += 2.0 * w * p0[i] * d[i];
+    c0 += w * p0[i] * p0[i];
+  }
+  const double closest = c2 > 0.0 ? std::min(std::max(-c1 / (2.0 * c2), 0.0), 1.0) : 0.0;
+  if (!(c2 * closest * closest + c1 * closest + c0 > 0.0)) return -1.0;
+  double value = 0.0;
+  const auto slope_at = [&](double s) {  // g'(s), with g(s) into value
+    const double y[3] = {p0[0] + s * d[0], p0[1] + s * d[1], p0[2] + s * d[2]};
+    double x[3];
+    value = point_ellipsoid_distance(y, a, x);
+    return ((y[0] - x[0]) * d[0] + (y[1] - x[1]) * d[1] + (y[2] - x[2]) * d[2]) / value;
+  };
+  double lo = 0.0, f_lo = slope_at(0.0);
+  const double g0 = value;
+  if (c2 == 0.0 || f_lo >= 0.0) return g0;
+  double hi = 1.0, f_hi = slope_at(1.0);
+  if (f_hi <= 0.0) return value;
+  double best = std::min(g0, value);
+  int side = 0;
+  for (int iteration = 0; iteration < 200 && hi - lo > 1e-14; ++iteration) {
+    double s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo);
+    if (!(s > lo && s < hi)) s = 0.5 * (lo + hi);
+    const double f = slope_at(s);
+    best = std::min(best, value);
+    if (f == 0.0) break;
+    if (f < 0.0) {
+      lo = s;
+      f_lo = f;
+      if (side == -1) f_hi *= 0.5;
+      side = -1;
+    } else {
+      hi = s;
+      f_hi = f;
+      if (side == 1) f_lo *= 0.5;
+      side = 1;
+    }
+  }
+  return best;
+}
+
 // ---- Drake's query of the close pairs ----------------------------------------------------
 
 // Finds the checked pairs closer than a query distance with Drake's narrow phase only
@@ -872,32 +1016,90 @@ class PairQueries {
 
   i64 num_pairs() const { return num_pairs_; }
 
-  // A lower bound on pair j's signed distance at the body poses X (nb 4x4, row-major):
-  // the distance of its capsules' segments less their radii, less 1e-9 m for rounding.
+  // Marks the pair sides whose signed distance needs no Drake call (what exact() uses):
+  // kind (2 np,) per side 0 (other shape), 1 (a sphere or capsule: its capsule is the
+  // geometry itself), 2 (a box of half sizes half (2 np, 3), in the geometry frame) or 3
+  // (an ellipsoid of semi-axes half).
+  void set_exact_shapes(const Index& kind, const Array& half) {
+    require(kind.size() == 2 * num_pairs_ && half.size() == 6 * num_pairs_,
+            "kind (2 np,), half (2 np, 3)");
+    shape_kind_.assign(kind.data(), kind.data() + kind.size());
+    half_.assign(half.data(), half.data() + half.size());
+  }
+
+  // Pair j's signed distance at the body poses X (nb 4x4, row-major) when it needs no
+  // Drake call, else NaN: two spheres or capsules (their segments' distance less both
+  // radii, which holds in penetration too), or a sphere or capsule clear of a box or an
+  // ellipsoid (its segment's distance from that shape less its radius). Drake's own
+  // numbers for capsules and ellipsoids come from GJK, which can overstate a distance by
+  // up to about 1 mm (tests/test_exact_distances.py), and from the same closed forms for
+  // a sphere and a sphere or box.
+  double exact(i64 j, const double* X, i64 nb) const {
+    if (shape_kind_.empty()) return kNaN;
+    const i64 sa = j, sb = num_pairs_ + j;
+    const int ka = static_cast<int>(shape_kind_[sa]), kb = static_cast<int>(shape_kind_[sb]);
+    if (ka == 1 && kb == 1) {
+      double a[2][3], b[2][3];
+      side_segment(sa, X, nb, a);
+      side_segment(sb, X, nb, b);
+      return segment_distance(a[0], a[1], b[0], b[1]) - radius_.data()[sa] -
+             radius_.data()[sb];
+    }
+    if (std::min(ka, kb) != 1 || std::max(ka, kb) < 2) return kNaN;
+    const i64 swept = ka == 1 ? sa : sb, other = ka == 1 ? sb : sa;
+    double segment[2][3], X_WO[16], local[2][3];
+    side_segment(swept, X, nb, segment);
+    side_pose(other, X, nb, X_WO);
+    for (int e = 0; e < 2; ++e) {
+      for (int i = 0; i < 3; ++i) {  // R_WOᵀ (p_W - p_WO)
+        double sum = 0.0;
+        for (int r = 0; r < 3; ++r) sum += X_WO[4 * r + i] * (segment[e][r] - X_WO[4 * r + 3]);
+        local[e][i] = sum;
+      }
+    }
+    const double* half = half_.data() + 3 * other;
+    const double gap = std::max(ka, kb) == 2 ? segment_box_distance(local[0], local[1], half)
+                                             : segment_ellipsoid_distance(local[0], local[1],
+                                                                          half);
+    const double d = gap - radius_.data()[swept];
+    return gap > 0.0 && d > 0.0 ? d : kNaN;  // penetration: Drake's depth
+  }
+
+  // A lower bound on pair j's signed distance at the body poses X: exact() less 1e-9 m
+  // where it applies, else the distance of its capsules' segments less their radii, less
+  // 1e-9 m for rounding.
   double bound(i64 j, const double* X, i64 nb) const {
+    const double d = exact(j, X, nb);
+    if (!std::isnan(d)) return d - 1e-9;
     double ends[2][2][3];
     double radius = 0.0;
     for (int side = 0; side < 2; ++side) {
       const i64 s = side == 0 ? j : num_pairs_ + j;
       radius += radius_.data()[s];
-      const i64 body = side_body_.data()[s];
-      require(body >= 0 && body < nb, "side_body: body index out of range");
-      const double* X_WB = X + 16 * body;
-      const double* X_BG = side_X_BG_.data() + 16 * s;
-      double X_WG[16];
-      for (int r = 0; r < 4; ++r) {
-        for (int c = 0; c < 4; ++c) {
-          double sum = 0.0;
-          for (int l = 0; l < 4; ++l) sum += X_WB[4 * r + l] * X_BG[4 * l + c];
-          X_WG[4 * r + c] = sum;
-        }
-      }
-      for (int e = 0; e < 2; ++e) {
-        transform(X_WG, ends_.data() + 6 * s + 3 * e, 1.0, ends[side][e]);
-      }
+      side_segment(s, X, nb, ends[side]);
     }
     if (!std::isfinite(radius)) return -kInf;
     return segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
+  }
+
+  // Every pair's signed distance at q into out (np,): exact() where it applies, Drake's
+  // narrow phase one pair at a time for the others, on the QueryObject at q that
+  // query_at_q() returns (called only if a pair needs it). What the monitors record: no
+  // cap, no culling. Returns how many pairs asked Drake.
+  i64 distances_at(const Array& q, const py::object& query_at_q, py::array out) {
+    require(q.size() >= num_q_, "q: the model's joint positions");
+    double* distance = writable(out, num_pairs_, "out: writable float64 (np,)");
+    forward_kinematics(tree_, q.data(), X_.data());
+    i64 asked = 0;
+    py::object single;
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      distance[j] = exact(j, X_.data(), tree_.nb);
+      if (!std::isnan(distance[j])) continue;
+      if (!single) single = query_at_q().attr(single_);
+      distance[j] = single(ids_a_[j], ids_b_[j]).attr(distance_).cast<double>();
+      ++asked;
+    }
+    return asked;
   }
 
   // Every pair's bound (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
@@ -907,6 +1109,17 @@ class PairQueries {
     Array out(num_pairs_);
     for (i64 j = 0; j < num_pairs_; ++j) {
       out.mutable_data()[j] = bound(j, X_WB.data(), X_WB.shape(0));
+    }
+    return out;
+  }
+
+  // Every pair's exact() (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
+  Array exact_distances(const Array& X_WB) const {
+    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
+            "X_WB: (nb, 4, 4)");
+    Array out(num_pairs_);
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      out.mutable_data()[j] = exact(j, X_WB.data(), X_WB.shape(0));
     }
     return out;
   }
@@ -966,6 +1179,28 @@ class PairQueries {
   }
 
  private:
+  // Side s's geometry pose X_WG (4x4, row-major) at the body poses X.
+  void side_pose(i64 s, const double* X, i64 nb, double* X_WG) const {
+    const i64 body = side_body_.data()[s];
+    require(body >= 0 && body < nb, "side_body: body index out of range");
+    const double* X_WB = X + 16 * body;
+    const double* X_BG = side_X_BG_.data() + 16 * s;
+    for (int r = 0; r < 4; ++r) {
+      for (int c = 0; c < 4; ++c) {
+        double sum = 0.0;
+        for (int l = 0; l < 4; ++l) sum += X_WB[4 * r + l] * X_BG[4 * l + c];
+        X_WG[4 * r + c] = sum;
+      }
+    }
+  }
+
+  // Side s's capsule segment in world at the body poses X.
+  void side_segment(i64 s, const double* X, i64 nb, double ends[2][3]) const {
+    double X_WG[16];
+    side_pose(s, X, nb, X_WG);
+    for (int e = 0; e < 2; ++e) transform(X_WG, ends_.data() + 6 * s + 3 * e, 1.0, ends[e]);
+  }
+
   static Index ids_of(const py::list& ids) {
     Index out(static_cast<py::ssize_t>(ids.size()));
     for (size_t j = 0; j < ids.size(); ++j) out.mutable_data()[j] = py::hash(ids[j]);
@@ -984,11 +1219,53 @@ class PairQueries {
   ClosePairs close_;
   PairResultReader reader_;
   std::vector<py::object> ids_a_, ids_b_;
-  std::vector<i64> id_a_value_, single_swapped_, candidates_;
+  std::vector<i64> id_a_value_, single_swapped_, candidates_, shape_kind_;
+  std::vector<double> half_;
   py::str pairwise_{"ComputeSignedDistancePairwiseClosestPoints"},
       single_{"ComputeSignedDistancePairClosestPoints"}, id_A_{"id_A"},
       distance_{"distance"}, p_ACa_{"p_ACa"}, nhat_BA_W_{"nhat_BA_W"};
 };
+
+// ---- the MOTION rows of a BVH file ----------------------------------------------------------
+
+// The whitespace-separated numbers of `rows` lines of text, `columns` on each (the frame
+// rows of motion/bvh.py: _parse_frames, which it speeds up), as a (rows, columns) array;
+// None when the text has another number of lines, a line another number of words, or a
+// word that std::from_chars does not read whole as a number (the Python parser then reads
+// the rows again and names the fault). from_chars rounds correctly, as Python's float
+// does, so the numbers it reads are the same; it takes no leading '+' or '_' separators,
+// which the Python parser then reads.
+py::object parse_number_rows(const std::string& text, i64 rows, i64 columns) {
+  require(rows >= 0 && columns >= 0, "rows, columns: >= 0");
+  Array out(std::vector<py::ssize_t>{rows, columns});
+  double* value = out.mutable_data();
+  const char* c = text.data();
+  const char* const end = c + text.size();
+  const auto blank = [](char ch) { return ch == ' ' || ch == '\t' || ch == '\r' || ch == '\f' ||
+                                           ch == '\v'; };
+  for (i64 row = 0; row < rows; ++row) {
+    i64 column = 0;
+    while (true) {
+      while (c < end && blank(*c)) ++c;
+      if (c == end || *c == '\n') break;
+      if (column == columns) return py::none();
+      const auto [next, error] = std::from_chars(c, end, value[row * columns + column]);
+      if (error != std::errc() || (next < end && !blank(*next) && *next != '\n')) {
+        return py::none();
+      }
+      c = next;
+      ++column;
+    }
+    if (column != columns) return py::none();
+    if (row + 1 < rows) {
+      if (c == end) return py::none();
+      ++c;  // the newline
+    }
+  }
+  while (c < end && (blank(*c) || *c == '\n')) ++c;
+  if (c != end) return py::none();
+  return out;
+}
 
 // ---- the low-pass filter of the motion samples ---------------------------------------------
 
@@ -2469,11 +2746,23 @@ PYBIND11_MODULE(_kernels, module) {
   module.def("body_poses", &body_poses);
   module.def("solve_qp", &solve_qp);
   module.def("sosfilt", &sosfilt);
+  module.def("parse_number_rows", &parse_number_rows);
   module.def("segment_distance", [](const Array& p0, const Array& p1, const Array& q0,
                                     const Array& q1) {
     require(p0.size() == 3 && p1.size() == 3 && q0.size() == 3 && q1.size() == 3,
             "segment_distance: 3-vectors");
     return segment_distance(p0.data(), p1.data(), q0.data(), q1.data());
+  });
+  module.def("segment_box_distance", [](const Array& p0, const Array& p1, const Array& half) {
+    require(p0.size() == 3 && p1.size() == 3 && half.size() == 3,
+            "segment_box_distance: 3-vectors");
+    return segment_box_distance(p0.data(), p1.data(), half.data());
+  });
+  module.def("segment_ellipsoid_distance", [](const Array& p0, const Array& p1,
+                                              const Array& radii) {
+    require(p0.size() == 3 && p1.size() == 3 && radii.size() == 3,
+            "segment_ellipsoid_distance: 3-vectors");
+    return segment_ellipsoid_distance(p0.data(), p1.data(), radii.data());
   });
   module.attr("CLAMPED") = kClamped;
   module.attr("FAILED") = kFailed;
@@ -2493,6 +2782,9 @@ PYBIND11_MODULE(_kernels, module) {
                     const Index&, const Array&, const py::list&, const py::list&,
                     const Index&, const Array&, const Array&, const Array&, i64>())
       .def("bounds", &PairQueries::bounds)
+      .def("set_exact_shapes", &PairQueries::set_exact_shapes)
+      .def("exact_distances", &PairQueries::exact_distances)
+      .def("distances_at", &PairQueries::distances_at)
       .def("query_at", &PairQueries::query_at);
   py::class_<PairResultReader>(module, "PairResultReader")
       .def(py::init<const Index&, const Index&>())

@@ -32,6 +32,7 @@ from os import PathLike
 
 import numpy as np
 
+from cclik_drake.core import kernels
 from cclik_drake.exceptions import ConfigError, InputFileError
 from cclik_drake.motion.clip import MotionClip, check_joint_positions, read_text_file
 
@@ -319,6 +320,23 @@ def _parse_frames(lines: list[str], first: int, num_channels: int, source: str
         state = "truncated: " if len(data) < num_frames else ""
         raise InputFileError(source, f"{state}'Frames: {num_frames}' but {len(data)} data rows",
                              line=where, field="MOTION")
+    values = None
+    if kernels.native is not None:  # the compiled reader; None: read again below
+        values = kernels.native.parse_number_rows("\n".join(text for _, text in data),
+                                                  num_frames, num_channels)
+    if values is None:
+        values = _parse_rows(data, num_channels, source)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row = int(np.argmax(bad.any(axis=1)))
+        raise InputFileError(source, "non-finite value (NaN/inf) in frame row",
+                             line=data[row][0], field="MOTION")
+    return values, frame_time
+
+
+def _parse_rows(data: list[tuple[int, str]], num_channels: int, source: str) -> np.ndarray:
+    """The (rows, channels) numbers of the frame rows ``data`` (line number, text), or an
+    ``InputFileError`` naming the first row with another count or a non-number."""
     tokens: list[str] = []
     for line_no, text in data:
         words = text.split()
@@ -338,42 +356,49 @@ def _parse_frames(lines: list[str], first: int, num_channels: int, source: str
                     raise InputFileError(source, f"non-numeric value {word[:20]!r} in frame "
                                          "row", line=line_no, field="MOTION") from None
         raise InputFileError(source, "non-numeric frame data", field="MOTION") from None
-    values = values.reshape(num_frames, num_channels)
-    bad = ~np.isfinite(values)
-    if bad.any():
-        row = int(np.argmax(bad.any(axis=1)))
-        raise InputFileError(source, "non-finite value (NaN/inf) in frame row",
-                             line=data[row][0], field="MOTION")
-    return values, frame_time
+    return values.reshape(len(data), num_channels)
 
 
 def _forward_kinematics(joints: list[_Joint], values: np.ndarray) -> np.ndarray:
-    """(N, J, 3) joint positions in file coordinates; ``values`` is (N, channels) [deg]."""
+    """(N, J, 3) joint positions in file coordinates; ``values`` is (N, channels) [deg].
+
+    A joint's world rotation is its parent's times its channels' elementary rotations in
+    channel order (:func:`elementary_rotations`); each factor is applied by mixing the two
+    columns it rotates, the same product as a matrix multiplication at a fraction of the
+    cost. Frames are the last axis of the work arrays, so each entry is one contiguous
+    row over all frames.
+    """
     num_frames = values.shape[0]
-    positions = np.zeros((num_frames, len(joints), 3))
-    rotations = np.zeros((num_frames, len(joints), 3, 3))
-    identity = np.broadcast_to(np.eye(3), (num_frames, 3, 3))
-    radians = np.deg2rad(values)
+    positions = np.zeros((len(joints), 3, num_frames))
+    rotations = np.zeros((len(joints), 3, 3, num_frames))
+    identity = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, num_frames))
+    channels = np.ascontiguousarray(values.T)
+    radians = np.deg2rad(channels)
+    cosine, sine = np.cos(radians), np.sin(radians)
     for j, joint in enumerate(joints):
-        local_t = np.broadcast_to(joint.offset, (num_frames, 3)).copy()
-        local_R = identity
+        local_t = np.repeat(np.asarray(joint.offset, dtype=float)[:, None], num_frames, axis=1)
+        parent_R = identity if joint.parent < 0 else rotations[joint.parent]
+        R = parent_R.copy()
         for k, channel in enumerate(joint.channels):
             kind, axis = _CHANNELS[channel]
             column = joint.first_column + k
             if kind == "t":
-                local_t[:, axis] += values[:, column]
-            else:
-                local_R = local_R @ elementary_rotations(axis, radians[:, column])
+                local_t[axis] += channels[column]
+                continue
+            # R @ elementary_rotations(axis, angle): columns i and j turn by the angle.
+            i, other = (axis + 1) % 3, (axis + 2) % 3
+            c, s = cosine[column], sine[column]
+            col_i, col_j = R[:, i].copy(), R[:, other]
+            R[:, i] = col_i * c + col_j * s
+            R[:, other] = col_j * c - col_i * s
         if joint.parent < 0:
-            positions[:, j] = local_t
-            rotations[:, j] = local_R
+            positions[j] = local_t
         else:
-            parent_R = rotations[:, joint.parent]
-            positions[:, j] = positions[:, joint.parent] + np.einsum(
-                "nij,nj->ni", parent_R, local_t)
-            if not joint.is_end:
-                rotations[:, j] = parent_R @ local_R
-    return positions
+            positions[j] = (positions[joint.parent] + parent_R[:, 0] * local_t[0]
+                            + parent_R[:, 1] * local_t[1] + parent_R[:, 2] * local_t[2])
+        if not joint.is_end:
+            rotations[j] = R
+    return positions.transpose(2, 0, 1)
 
 
 def _detect_rig(names: set[str]) -> str:

@@ -30,7 +30,8 @@ class KinematicsMonitor(LeafSystem):
 
     ``positions`` (n) joint positions (or a state ``[q; v]`` of length 2n, whose first n
     entries are used); ``task_position`` (3 nt) descriptor positions in world [m];
-    ``pair_distance`` (np) signed distance of every checked pair [m];
+    ``pair_distance`` (np) signed distance of every checked pair [m]
+    (:meth:`RobotKinematics.exact_distances`: closed forms where the shapes allow);
     ``closest_pair`` (7) ``[d, p_WCa (3), p_WCb (3)]`` of the closest pair.
 
     Args:
@@ -60,7 +61,9 @@ class KinematicsMonitor(LeafSystem):
                 # The cached type is an array (drake 1.58 rejects Make(None)).
                 allocate=lambda: AbstractValue.Make(np.zeros(self._kin.num_pairs)),
                 calc=self._calc_distances),
-            prerequisites_of_calc={self._context_cache.ticket()},
+            # Closed forms from q; the context is evaluated only for a pair that needs
+            # Drake (RobotKinematics.exact_distances).
+            prerequisites_of_calc={self._input.ticket()},
         )
         nt = len(self._kin.task_names)
         # With the compiled kernels the descriptor positions come from q alone.
@@ -85,9 +88,9 @@ class KinematicsMonitor(LeafSystem):
         self._kin.set_positions(value.get_mutable_value(), q)
 
     def _calc_distances(self, context: Context, value: AbstractValue) -> None:
-        robot_context = self._context_cache.Eval(context)
         # Distances only; the closest pair's witness points are queried on demand.
-        value.set_value(self._kin.all_distances(robot_context))
+        q = self._input.Eval(context)[:self._n]
+        value.set_value(self._kin.exact_distances(q, lambda: self._context_cache.Eval(context)))
 
     def _calc_task_position(self, context: Context, output: BasicVector) -> None:
         if self._task_kernel is not None:

@@ -8,7 +8,7 @@ results are read; everything downstream (``cclik_drake.core``) sees arrays only
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -167,6 +167,8 @@ class RobotKinematics:
         # so an unculled query lists the same pairs in the same order every time: the
         # result index -> pair map is read once (see _unculled_order).
         self._unculled: tuple[int, np.ndarray, np.ndarray] | None = None
+        # exact_distances' PairQueries (made at first use; False: no kernels).
+        self._monitor_queries = None
         # Compiled readers (core/_kernels.cpp): Drake's results read without a Python
         # loop, and the descriptor positions at q. The reader matches results by
         # GeometryId value, which pydrake's hash of a GeometryId is (checked here).
@@ -202,9 +204,14 @@ class RobotKinematics:
         capsules = [bounding_capsule(inspector.GetShape(g)) for g in ids_a + ids_b]
         ends = np.array([[c[0], c[1]] for c in capsules], dtype=float).reshape(-1, 2, 3)
         radius = np.array([c[2] for c in capsules], dtype=float)
-        return kernels.native.PairQueries(*self._tree, ids_a, ids_b, self._side_plant_body_i64,
-                                          np.ascontiguousarray(self._side_X_BG), ends,
-                                          radius, int(max_single_queries))
+        queries = kernels.native.PairQueries(*self._tree, ids_a, ids_b,
+                                             self._side_plant_body_i64,
+                                             np.ascontiguousarray(self._side_X_BG), ends,
+                                             radius, int(max_single_queries))
+        shapes = [closed_form_shape(inspector.GetShape(g)) for g in ids_a + ids_b]
+        queries.set_exact_shapes(np.array([kind for kind, _ in shapes], dtype=np.int64),
+                                 np.array([half for _, half in shapes], dtype=float))
+        return queries
 
     def _body_frame_of(self, inspector, geometry_id):
         """Body frame a geometry is attached to, or None for the world (a fixed obstacle)."""
@@ -370,6 +377,28 @@ class RobotKinematics:
         distance = np.full(self.num_pairs, np.inf)
         known = index >= 0
         distance[index[known]] = d[known]
+        return distance
+
+    def exact_distances(self, q: np.ndarray, context_at_q: Callable[[], Context]
+                        ) -> np.ndarray:
+        """(np,) signed distance of every checked pair at the joint positions ``q`` [m],
+        what the monitors record: in closed form where both shapes allow it (spheres and
+        capsules; a sphere or capsule clear of a box or an ellipsoid:
+        ``PairQueries.distances_at``), by Drake's narrow phase for the others, on the
+        robot-diagram context at ``q`` that ``context_at_q()`` gives (called only when a
+        pair needs Drake); :meth:`all_distances` without the compiled kernels.
+
+        The closed forms are exact to rounding (the ellipsoid's to about 1e-12 m), where
+        Drake's GJK (capsules, ellipsoids) can overstate a distance by up to about 1 mm
+        (``docs/constrained_qp.md``, "Compiled kernels").
+        """
+        if self._monitor_queries is None:
+            self._monitor_queries = self.pair_queries(self.num_pairs) or False
+        if self._monitor_queries is False:
+            return self.all_distances(context_at_q())
+        distance = np.empty(self.num_pairs)
+        self._monitor_queries.distances_at(
+            np.asarray(q, dtype=float), lambda: self.query_object(context_at_q()), distance)
         return distance
 
     def query_object(self, root_context: Context):
@@ -579,6 +608,20 @@ def bounding_capsule(shape) -> tuple[np.ndarray, np.ndarray, float]:
         return (centroid + t.min() * axis, centroid + t.max() * axis,
                 float(np.linalg.norm(off, axis=1).max()))
     return origin, origin, np.inf
+
+
+def closed_form_shape(shape) -> tuple[int, np.ndarray]:
+    """How ``PairQueries`` computes distances to ``shape`` without Drake: ``(kind,
+    half)``, kind 1 for a sphere or capsule (its :func:`bounding_capsule` is the shape
+    itself), 2 for a box (``half`` its half sizes), 3 for an ellipsoid (its semi-axes),
+    0 for any other shape (Drake's narrow phase)."""
+    if isinstance(shape, Sphere | Capsule):
+        return 1, np.zeros(3)
+    if isinstance(shape, Box):
+        return 2, np.array([shape.width(), shape.depth(), shape.height()]) / 2.0
+    if isinstance(shape, Ellipsoid):
+        return 3, np.array([shape.a(), shape.b(), shape.c()])
+    return 0, np.zeros(3)
 
 
 def _point_jacobians(J_WB: np.ndarray, r: np.ndarray) -> np.ndarray:

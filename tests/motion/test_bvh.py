@@ -306,3 +306,53 @@ def test_largest_clip_reads_fast(shared_motions):
     elapsed = time.perf_counter() - start
     assert clip.num_joints > 100
     assert elapsed < 2.0, f"reading the 927-frame CC clip took {elapsed:.2f} s"
+
+
+# ------------------------------------------------------- the compiled reader of the frame rows
+
+def _python_parse(monkeypatch, text: str):
+    """parse_bvh with the compiled kernels off (the Python reading of the rows)."""
+    from cclik_drake.core import kernels
+
+    with monkeypatch.context() as patch:
+        patch.setattr(kernels, "native", None)
+        return parse_bvh(text, unit_scale=0.01)
+
+
+@pytest.mark.parametrize("rows", [
+    "1 2 3 0 0 0 0 0 0\n1 2 3 90 0 0 0 0 0\n0 0 0 0 0 0 90 0 0",
+    "+1 2.5e0 .3 -0 0 0 0 0 0\n1 2 3 90 0 0 0 0 0\n0 0 0 0 0 0 90 0 1_0",  # Python's float
+    "1\t2 3 0 0 0 0 0 0  \n1 2 3 90 0 0 0 0 0\r\n0 0 0 0 0 0 90 0 0\u00a0",
+])
+def test_compiled_rows_equal_the_python_rows(monkeypatch, rows):
+    """The compiled reader gives the Python reader's numbers bit for bit, and hands the
+    words std::from_chars does not read ('+1', '1_0', a no-break space) back to it."""
+    from cclik_drake.core import kernels
+
+    if not kernels.available:
+        pytest.skip("the compiled kernels are off or missing")
+    text = THREE_JOINTS.split("Frame Time: 0.1\n")[0] + "Frame Time: 0.1\n" + rows + "\n"
+    np.testing.assert_array_equal(parse_bvh(text, unit_scale=0.01).positions,
+                                  _python_parse(monkeypatch, text).positions)
+
+
+def test_compiled_rows_equal_the_python_rows_on_a_shared_clip(monkeypatch, shared_motions):
+    text = (shared_motions / "cmu" / "02_05_punch_strike.bvh").read_text()
+    np.testing.assert_array_equal(parse_bvh(text).positions,
+                                  _python_parse(monkeypatch, text).positions)
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("1 2 3 0 0 0 0 0", "frame row has 8 values, expected 9"),
+    ("1 2 3 0 0 0 0 0 0 0", "frame row has 10 values, expected 9"),
+    ("1 2 3 0 0 x 0 0 0", "non-numeric value 'x'"),
+    ("1 2 3 0 0 1e999 0 0 0", "non-finite value"),
+    ("1 2 3 0 0 nan 0 0 0", "non-finite value"),
+])
+def test_bad_rows_name_the_same_line_either_way(monkeypatch, bad, message):
+    text = THREE_JOINTS.replace("1 2 3 90 0 0 0 0 0", bad)
+    for parse in (lambda t: parse_bvh(t, unit_scale=0.01),
+                  lambda t: _python_parse(monkeypatch, t)):
+        with pytest.raises(InputFileError, match=message) as error:
+            parse(text)
+        assert str(error.value).startswith("<string>:20 ")

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import errno
 
-import numpy as np
 import pytest
 
-from cclik_drake import cli, runner
+from cclik_drake import atomic_io, cli, runner
 from cclik_drake.atomic_io import atomic_write_text
 from cclik_drake.exceptions import OutputFileError
 from cclik_drake.run_record import RunRecord
@@ -36,11 +35,11 @@ def _argv(entry: str, out_dir, tmp_path) -> tuple[list[str], object]:
 
 
 def _half_written_then(error: BaseException):
-    """A stand-in for ``numpy.savez_compressed`` that writes half a file, then fails."""
-    real = np.savez_compressed
+    """A stand-in for ``atomic_io.write_npz`` that writes half a file, then fails."""
+    real = atomic_io.write_npz
 
-    def save(file, **arrays):
-        real(file, **arrays)
+    def save(file, arrays):
+        real(file, arrays)
         with open(file, "r+b") as handle:
             handle.truncate(handle.seek(0, 2) // 2)
         raise error
@@ -62,7 +61,7 @@ def test_failure_in_the_middle_of_the_save_leaves_no_partial_file(
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     argv, target = _argv(entry, out_dir, tmp_path)
-    monkeypatch.setattr(np, "savez_compressed", _half_written_then(error))
+    monkeypatch.setattr(atomic_io, "write_npz", _half_written_then(error))
     assert cli.main(argv) == code
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err
@@ -77,7 +76,7 @@ def test_an_older_output_survives_a_failed_save(entry, tmp_path, monkeypatch, ca
     argv, target = _argv(entry, out_dir, tmp_path)
     assert cli.main(argv) == 0
     before = target.read_bytes()
-    monkeypatch.setattr(np, "savez_compressed", _half_written_then(KeyboardInterrupt()))
+    monkeypatch.setattr(atomic_io, "write_npz", _half_written_then(KeyboardInterrupt()))
     assert cli.main(argv) == 130
     assert target.read_bytes() == before
     RunRecord.load(target)  # still a complete, valid record
