@@ -11,10 +11,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
-from cclik_drake.exceptions import CclikError
+# numpy's BLAS on one thread, unless the user says otherwise (before numpy is imported):
+# a step's matrices are a few dozen rows, and idle OpenBLAS workers spin between calls,
+# taking CPU from the control loop and from the other workers of `bench` and `batch`.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from cclik_drake.exceptions import CclikError  # noqa: E402 - after the BLAS setting
 
 # Subcommand modules, in the order shown by --help. A module that is not present yet
 # is skipped, so the CLI grows one subcommand at a time.
