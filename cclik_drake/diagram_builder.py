@@ -2,9 +2,11 @@
 
     reference TrajectorySources -> ConstrainedClik -> (servo MultibodyPlant) -> Meshcat
                                         |                    |
+                              VectorLogSinks         VectorLogSinks
                               KinematicsMonitor     KinematicsMonitor (measured)
-                                        |                    |
-                                  VectorLogSinks       VectorLogSinks
+
+The monitors feed the Meshcat overlay; a run records their outputs at the logged
+positions after the simulation (``KinematicsMonitor.outputs_at``).
 """
 
 from __future__ import annotations
@@ -70,11 +72,14 @@ class ScenarioDiagram(NamedTuple):
             ``drake_diffik``).
         clik_robot: Handles of the controller's own plant and scene graph.
         servo_robot: Handles of the simulated servo plant, or None without servos.
-        loggers: VectorLogSinks by name: ``q``, ``x_ref``, ``x``, ``pair_distance``,
-            ``weights``, ``counters`` and, with servos, ``state_measured``,
-            ``pair_distance_measured``, ``x_measured``.
+        loggers: VectorLogSinks by name: ``q``, ``x_ref``, ``weights``, ``counters`` and,
+            with servos, ``state_measured``. A run records ``x`` and ``pair_distance``
+            (and ``x_measured``, ``pair_distance_measured``) from the monitors' outputs at
+            the logged positions (``KinematicsMonitor.outputs_at``), not by loggers.
         reference: The reference trajectory played by the sources.
         meshcat_visualizer: The illustration visualiser, or None.
+        commanded_monitor: The KinematicsMonitor of the commanded positions.
+        measured_monitor: The KinematicsMonitor of the simulated robot, or None.
     """
 
     diagram: Diagram
@@ -84,6 +89,8 @@ class ScenarioDiagram(NamedTuple):
     loggers: dict[str, VectorLogSink]
     reference: ReferenceTrajectory
     meshcat_visualizer: MeshcatVisualizer | None
+    commanded_monitor: KinematicsMonitor | None = None
+    measured_monitor: KinematicsMonitor | None = None
 
     @property
     def clik(self) -> JointPositionController:
@@ -261,14 +268,16 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
         builder.Connect(port, sink.get_input_port())
         loggers[name] = sink
 
+    # The monitors' outputs are recorded after the run, from the logged positions
+    # (KinematicsMonitor.outputs_at: the same numbers without a logger or a port
+    # evaluation per step).
     log("q", clik.get_commanded_position_output_port())
     log("x_ref", position_source.get_output_port())
-    log("x", monitor.GetOutputPort("task_position"))
-    log("pair_distance", monitor.GetOutputPort("pair_distance"))
     log("weights", clik.GetOutputPort("weights"))
     log("counters", clik.GetOutputPort("counters"))
 
     servo_robot = None
+    measured = None
     illustration_scene_graph = None
     if scenario.servo.enabled:
         servo_robot = add_servo(builder, scenario=scenario, model_path=model_path,
@@ -279,8 +288,6 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
                                input_port=plant.get_state_output_port(), input_size=2 * n,
                                robot_model=shared_model)
         log("state_measured", plant.get_state_output_port())
-        log("pair_distance_measured", measured.GetOutputPort("pair_distance"))
-        log("x_measured", measured.GetOutputPort("task_position"))
         illustration_scene_graph = servo_robot.scene_graph
     elif scenario.clik.feedback_from_measured:
         raise ModelError("clik.feedback_from_measured needs servo.enabled (a measured state)")
@@ -296,6 +303,7 @@ def build_scenario_diagram(*, scenario: Scenario, reference: ReferenceTrajectory
     diagram = builder.Build()
     diagram.set_name("cclik_scenario")
     return ScenarioDiagram(diagram=diagram, controller=clik, clik_robot=clik_robot,
+                           commanded_monitor=monitor, measured_monitor=measured,
                            servo_robot=servo_robot, loggers=loggers, reference=reference,
                            meshcat_visualizer=visualizer)
 

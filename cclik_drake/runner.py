@@ -217,14 +217,17 @@ def _make_record(scenario: Scenario, handles: ScenarioDiagram, context, model_pa
     if handles.servo_robot is not None:
         n = robot.plant.num_positions()
         extra["q_measured"] = series["state_measured"][:, :n]
-        extra["pair_distance_measured"] = series["pair_distance_measured"]
-        extra["x_measured"] = series["x_measured"].reshape(-1, nt, 3)
+        x_measured, extra["pair_distance_measured"] = handles.measured_monitor.outputs_at(
+            extra["q_measured"])
+        extra["x_measured"] = x_measured.reshape(-1, nt, 3)
+    # What the commanded-pose monitor gives at each logged q (KinematicsMonitor.outputs_at).
+    x, pair_distance = handles.commanded_monitor.outputs_at(q)
     return RunRecord(
         t=t, q=q, joint_names=np.array(robot.joint_names),
         task_names=np.array(handles.controller.task_names),
-        x_ref=series["x_ref"].reshape(-1, nt, 3), x=series["x"].reshape(-1, nt, 3),
+        x_ref=series["x_ref"].reshape(-1, nt, 3), x=x.reshape(-1, nt, 3),
         pair_names=np.array([pair.name for pair in robot.collision_pairs]),
-        pair_distance=series["pair_distance"], step_time_s=step_time,
+        pair_distance=pair_distance, step_time_s=step_time,
         method=scenario.clik.method.name, model_path=str(robot.model_path),
         motion_path=motion_path, params=json.loads(json.dumps(params, default=str)),
         q_lower=np.asarray(robot.q_lower), q_upper=np.asarray(robot.q_upper),

@@ -230,3 +230,29 @@ def test_meshes_fall_back_to_drake():
             kernels.native.body_poses(q, *kin._tree)))
         assert mesh.sum() > 0.5 * mesh.size
         np.testing.assert_array_equal(ours[mesh], drake[mesh])
+
+
+def test_a_run_records_what_its_monitors_output():
+    """run_scenario records x and pair_distance (and their measured twins) as the
+    monitors' ports give them at the logged positions."""
+    from cclik_drake.runner import run_scenario
+    from cclik_drake.scenario import Scenario
+
+    scenario = Scenario()
+    scenario.duration = 0.5
+    scenario.servo.enabled = True
+    run = run_scenario(scenario)
+    record = run.record
+    for monitor, q, x, d in (
+            (run.handles.commanded_monitor, record.q, record.x, record.pair_distance),
+            (run.handles.measured_monitor, record.q_measured, record.x_measured,
+             record.pair_distance_measured)):
+        context = monitor.CreateDefaultContext()
+        size = monitor.get_input_port().size()
+        for k in (0, len(q) // 2, len(q) - 1):
+            monitor.get_input_port().FixValue(context, np.concatenate(
+                [q[k], np.zeros(size - len(q[k]))]))
+            np.testing.assert_array_equal(
+                monitor.GetOutputPort("task_position").Eval(context), x[k].reshape(-1))
+            np.testing.assert_array_equal(
+                monitor.GetOutputPort("pair_distance").Eval(context), d[k])

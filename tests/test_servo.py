@@ -114,9 +114,17 @@ def _slow_wrist_reference(task_names, duration=6.0, rate=50.0) -> ReferenceTraje
 
 
 def _measured_task_positions(run) -> tuple[np.ndarray, np.ndarray]:
-    """(times, (N, nt, 3)) task positions of the simulated (measured) robot."""
-    log = run.handles.loggers["x_measured"].FindLog(run.simulator.get_context())
-    x = log.data().T
+    """(times, (N, nt, 3)) task positions of the simulated (measured) robot, by the
+    measured monitor's port at each logged state (what the record's x_measured holds)."""
+    log = run.handles.loggers["state_measured"].FindLog(run.simulator.get_context())
+    monitor = run.handles.measured_monitor
+    context = monitor.CreateDefaultContext()
+    x = []
+    for state in log.data().T:
+        monitor.get_input_port().FixValue(context, state)
+        x.append(monitor.GetOutputPort("task_position").Eval(context).copy())
+    x = np.array(x)
+    np.testing.assert_array_equal(x.reshape(x.shape[0], -1, 3)[-1], run.record.x_measured[-1])
     return log.sample_times(), x.reshape(x.shape[0], -1, 3)
 
 

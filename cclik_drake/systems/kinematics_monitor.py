@@ -83,6 +83,33 @@ class KinematicsMonitor(LeafSystem):
         """The evaluator of this monitor's robot diagram."""
         return self._kin
 
+    def outputs_at(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What ``task_position`` and ``pair_distance`` give for each row of
+        ``positions`` (N, n or 2n, as the input port): ``(N, 3 nt)`` and ``(N, np)``, the
+        same numbers, computed in one pass after a run (what a run records; no port
+        evaluation or logger per step)."""
+        rows = np.atleast_2d(np.asarray(positions, dtype=float))[:, :self._n]
+        nt = len(self._kin.task_names)
+        task_position = np.empty((rows.shape[0], 3 * nt))
+        pair_distance = np.empty((rows.shape[0], self._kin.num_pairs))
+        scratch = self._kin.robot_diagram.CreateDefaultContext()
+        for k, q in enumerate(rows):
+            q = np.ascontiguousarray(q)
+            set_here = []
+
+            def context_at_q(q=q, set_here=set_here):
+                if not set_here:
+                    self._kin.set_positions(scratch, q)
+                    set_here.append(True)
+                return scratch
+
+            if self._task_kernel is not None:
+                self._task_kernel.positions_into(q, task_position[k])
+            else:
+                task_position[k] = self._kin.task_positions(context_at_q()).reshape(-1)
+            pair_distance[k] = self._kin.exact_distances(q, context_at_q)
+        return task_position, pair_distance
+
     def _calc_context(self, context: Context, value: AbstractValue) -> None:
         q = self._input.Eval(context)[:self._n]
         self._kin.set_positions(value.get_mutable_value(), q)

@@ -182,7 +182,9 @@ def run_soak(simulated_s: float = SOAK_SECONDS, *, shared: Path | None = None) -
             data[name] = log.data().T.copy()  # (samples, size)
             log.Clear()
         q, q_meas = data["q"], data["state_measured"][:, :n]
-        d_cmd, d_meas = data["pair_distance"], data["pair_distance_measured"]
+        # What the monitors output at the logged positions (as run_scenario records).
+        d_cmd = handles.commanded_monitor.outputs_at(q)[1]
+        d_meas = handles.measured_monitor.outputs_at(q_meas)[1]
         stats["bad"] += int(sum(np.count_nonzero(~np.isfinite(a))
                                 for a in (q, q_meas, d_cmd, d_meas)))
         stats["steps"] += len(q)
