@@ -177,3 +177,24 @@ def test_unknown_rig_asks_for_a_joint_map(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "joint" in err.lower() and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_console_entry_ends_retarget_without_teardown_and_keeps_its_output(tmp_path):
+    """``python -m cclik_drake.cli`` (the console script's run_console): retarget exits
+    with its code after its summary reached a piped stdout and its file is whole; a bad
+    input still exits 2 with one line."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "RUN.npz"
+    done = subprocess.run([sys.executable, "-m", "cclik_drake.cli", "retarget", "default",
+                           "--end", "0.5", "--out", str(out)], capture_output=True,
+                          text=True, check=False, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith(f"wrote {out}")
+    assert RunRecord.load(out).t.size > 50
+    bad = subprocess.run([sys.executable, "-m", "cclik_drake.cli", "retarget",
+                          str(tmp_path / "missing.bvh"), "--out", str(tmp_path / "B.npz")],
+                         capture_output=True, text=True, check=False, timeout=300)
+    assert bad.returncode == 2
+    assert len(bad.stderr.strip().splitlines()) == 1 and "missing.bvh" in bad.stderr

@@ -22,6 +22,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from cclik_drake.exceptions import CclikError  # noqa: E402 - after the BLAS setting
 
+# Subcommands whose process ends without the interpreter's teardown once they are done
+# (run_console): they leave no thread, worker or server behind and have closed their
+# files, and the teardown of pydrake's modules takes about 0.15 s.
+_FAST_EXIT = frozenset({"retarget", "report"})
+
 # Subcommand modules, in the order shown by --help. A module that is not present yet
 # is skipped, so the CLI grows one subcommand at a time.
 _SUBCOMMANDS = ("view", "retarget", "demo", "scenario", "report", "bench", "batch", "stream",
@@ -83,5 +88,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
 
+def run_console(argv: Sequence[str] | None = None) -> None:
+    """The ``cclik-drake`` console script: :func:`main`, then the process exits with its
+    code; for the subcommands of ``_FAST_EXIT`` without the interpreter's teardown (the
+    streams and the logging handlers flushed first)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    code = main(argv)
+    if _named_subcommand(argv) in _FAST_EXIT:
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # closed (e.g. a broken pipe)
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run_console()

@@ -1,7 +1,5 @@
 """Allow ``python -m cclik_drake.cli``."""
 
-import sys
+from cclik_drake.cli import run_console
 
-from cclik_drake.cli import main
-
-sys.exit(main())
+run_console()
