@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import logging
 import math
@@ -108,6 +110,20 @@ def _initial_pose(scenario: Scenario, reference: ReferenceTrajectory,
     return settle_initial_pose(clik, reference, scenario.reference.settle_time)
 
 
+@contextlib.contextmanager
+def frozen_heap():
+    """Keep Python's cyclic garbage collector off what exists now (``gc.freeze``) while
+    the block runs, e.g. a control loop: the collections its allocations trigger then
+    scan only the loop's own young objects, not the models, diagrams and contexts, whose
+    full scan took 34 ms (a 2 ms step in the loop at every such collection). The
+    collector still runs; the frozen objects are collectable again afterwards."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
                  reference: ReferenceTrajectory | None = None, progress: bool = False,
                  motion_label: str | None = None, realtime_rate: float = 0.0,
@@ -162,12 +178,13 @@ def run_scenario(scenario: Scenario, *, meshcat: Meshcat | None = None,
         bar = tqdm(total=round(end_time - reference.start_time, 3), unit="sim s",
                    desc="retarget", leave=False, dynamic_ncols=True)
     t = reference.start_time
-    while t < end_time - 1e-12:
-        t_next = min(end_time, t + chunk)
-        simulator.AdvanceTo(t_next)
-        if bar is not None:
-            bar.update(round(t_next - t, 3))
-        t = t_next
+    with frozen_heap():
+        while t < end_time - 1e-12:
+            t_next = min(end_time, t + chunk)
+            simulator.AdvanceTo(t_next)
+            if bar is not None:
+                bar.update(round(t_next - t, 3))
+            t = t_next
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - started

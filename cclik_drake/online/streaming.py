@@ -53,7 +53,7 @@ from cclik_drake.online.transport import (
     parse_endpoint,
     wall_clock,
 )
-from cclik_drake.runner import robot_dimensions
+from cclik_drake.runner import frozen_heap, robot_dimensions
 from cclik_drake.scenario import Scenario, resolve_robot_model
 from cclik_drake.systems.constrained_clik import ConstrainedClik
 from cclik_drake.systems.controllers import load_controller_model, make_controller
@@ -483,18 +483,19 @@ def stream(config: StreamConfig, *, meshcat: Meshcat | None = None,
         chunk = 0.02  # [s] of controller time between checks of the stop event
         next_status = start + status_period
         interrupted = False
-        while True:
-            if stop_event.is_set():
-                interrupted = True
-                break
-            t = context.get_time()
-            if duration is not None and t >= duration - 1e-9:
-                break
-            target = t + chunk if duration is None else min(duration, t + chunk)
-            simulator.AdvanceTo(target)
-            if on_status is not None and wall_clock() >= next_status:
-                next_status = wall_clock() + status_period
-                on_status(probe.read())
+        with frozen_heap():  # no full scans of the setup's objects in the live loop
+            while True:
+                if stop_event.is_set():
+                    interrupted = True
+                    break
+                t = context.get_time()
+                if duration is not None and t >= duration - 1e-9:
+                    break
+                target = t + chunk if duration is None else min(duration, t + chunk)
+                simulator.AdvanceTo(target)
+                if on_status is not None and wall_clock() >= next_status:
+                    next_status = wall_clock() + status_period
+                    on_status(probe.read())
         status = probe.read()
         return StreamSummary(status=status, latencies_s=handles.sender.log.latencies(),
                              step_times_s=handles.sender.log.step_times(), listen=bound,
