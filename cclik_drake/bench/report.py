@@ -300,8 +300,10 @@ def write_report(data: Mapping[str, Any], out: str | os.PathLike[str]
               "`DifferentialInverseKinematicsSystem` (see "
               "`cclik_drake/systems/drake_diffik.py` for its recipe and tuning)"
               + _diffik_recipe(data),
-              "- penetration is judged on the commanded pose by the same SceneGraph signed "
-              "distances for every method (and on the simulated robot for the methods run "
+              "- penetration is judged on the commanded pose by the same signed distances "
+              "for every method, RUN.npz's `pair_distance` (closed forms where the shapes "
+              "allow, Drake's SceneGraph otherwise; `docs/constrained_qp.md`, \"Compiled "
+              "kernels\") (and on the simulated robot for the methods run "
               "with servos: " + (", ".join(f"`{m}`" for m in opts.get("servo_methods", []))
                                  or "none") + "); RMS deviation is |x − x_ref| of the "
               "achieved descriptors, pooled over all frames of all clips (frame-weighted)",

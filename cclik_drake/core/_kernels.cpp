@@ -1103,25 +1103,11 @@ class PairQueries {
   }
 
   // Every pair's bound (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
-  Array bounds(const Array& X_WB) const {
-    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
-            "X_WB: (nb, 4, 4)");
-    Array out(num_pairs_);
-    for (i64 j = 0; j < num_pairs_; ++j) {
-      out.mutable_data()[j] = bound(j, X_WB.data(), X_WB.shape(0));
-    }
-    return out;
-  }
+  Array bounds(const Array& X_WB) const { return per_pair(X_WB, &PairQueries::bound); }
 
   // Every pair's exact() (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
   Array exact_distances(const Array& X_WB) const {
-    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
-            "X_WB: (nb, 4, 4)");
-    Array out(num_pairs_);
-    for (i64 j = 0; j < num_pairs_; ++j) {
-      out.mutable_data()[j] = exact(j, X_WB.data(), X_WB.shape(0));
-    }
-    return out;
+    return per_pair(X_WB, &PairQueries::exact);
   }
 
   // Drake's query on `query` (the QueryObject at the body poses X): `distance` (np,) gets
@@ -1179,6 +1165,18 @@ class PairQueries {
   }
 
  private:
+  // (np,) of `of`(j, X_WB) for every pair j.
+  Array per_pair(const Array& X_WB, double (PairQueries::*of)(i64, const double*, i64) const)
+      const {
+    require(X_WB.ndim() == 3 && X_WB.shape(1) == 4 && X_WB.shape(2) == 4,
+            "X_WB: (nb, 4, 4)");
+    Array out(num_pairs_);
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      out.mutable_data()[j] = (this->*of)(j, X_WB.data(), X_WB.shape(0));
+    }
+    return out;
+  }
+
   // Side s's geometry pose X_WG (4x4, row-major) at the body poses X.
   void side_pose(i64 s, const double* X, i64 nb, double* X_WG) const {
     const i64 body = side_body_.data()[s];
