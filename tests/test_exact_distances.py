@@ -207,6 +207,16 @@ def test_monitor_reports_the_closed_forms_through_its_port():
         np.testing.assert_allclose(reported, kin.all_distances(scratch), rtol=0, atol=0.06)
         closest = monitor.GetOutputPort("closest_pair").Eval(monitor_context)
         assert closest[0] == reported.min()
+        # Its witness points, on the model's A then B side, are that far apart (to
+        # Drake's GJK error; not the origin when Drake's number is above the closed form).
+        gap = np.linalg.norm(closest[1:4] - closest[4:7])
+        assert gap == pytest.approx(abs(closest[0]), abs=3e-3)
+        assert np.linalg.norm(closest[1:4]) > 0.05
+        pairs = kin.pair_distances(scratch, jacobian_distance=np.inf, max_distance=np.inf,
+                                   jacobians=False)
+        row = int(np.flatnonzero(pairs.active == int(np.argmin(reported)))[0])
+        np.testing.assert_allclose(closest[1:], np.concatenate(
+            [pairs.p_WCa[row], pairs.p_WCb[row]]), rtol=0, atol=1e-12)
 
 
 def test_meshes_fall_back_to_drake():

@@ -135,12 +135,16 @@ class KinematicsMonitor(LeafSystem):
         if distance.size == 0 or not np.any(np.isfinite(distance)):
             output.SetFromVector(np.concatenate([[np.inf], np.zeros(6)]))
             return
-        d_min = float(np.min(distance))
+        closest = int(np.argmin(distance))
         robot_context = self._context_cache.Eval(context)
-        pairs = self._kin.pair_distances(robot_context, jacobian_distance=d_min + 1e-9,
-                                         max_distance=d_min + 1e-6, jacobians=False)
-        row = int(np.argmin(pairs.distance[pairs.active])) if pairs.active.size else None
-        if row is None:
-            output.SetFromVector(np.concatenate([[d_min], np.zeros(6)]))
-            return
-        output.SetFromVector(np.concatenate([[d_min], pairs.p_WCa[row], pairs.p_WCb[row]]))
+        # That pair's witness points by Drake's narrow phase (whose distance can be a
+        # little above the closed form's, so it is asked for the pair by its ids).
+        pair = self._kin.robot.collision_pairs[closest]
+        query = self._kin.query_object(robot_context)
+        result = query.ComputeSignedDistancePairClosestPoints(pair.geometry_id_a,
+                                                              pair.geometry_id_b)
+        p_WCa = query.GetPoseInWorld(result.id_A).multiply(result.p_ACa)
+        p_WCb = query.GetPoseInWorld(result.id_B).multiply(result.p_BCb)
+        if result.id_A != pair.geometry_id_a:
+            p_WCa, p_WCb = p_WCb, p_WCa
+        output.SetFromVector(np.concatenate([[distance[closest]], p_WCa, p_WCb]))
