@@ -115,8 +115,8 @@ def frozen_heap():
     """Keep Python's cyclic garbage collector off what exists now (``gc.freeze``) while
     the block runs, e.g. a control loop: the collections its allocations trigger then
     scan only the loop's own young objects, not the models, diagrams and contexts, whose
-    full scan took 34 ms (a 2 ms step in the loop at every such collection). The
-    collector still runs; the frozen objects are collectable again afterwards."""
+    full scan took 34 ms when one fell due inside a retargeting loop. The collector still
+    runs; the frozen objects are collectable again afterwards."""
     gc.freeze()
     try:
         yield

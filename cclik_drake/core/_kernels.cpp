@@ -1065,12 +1065,12 @@ class PairQueries {
     return gap > 0.0 && d > 0.0 ? d : kNaN;  // penetration: Drake's depth
   }
 
-  // A lower bound on pair j's signed distance at the body poses X: exact() less 1e-9 m
-  // where it applies, else the distance of its capsules' segments less their radii, less
-  // 1e-9 m for rounding.
-  double bound(i64 j, const double* X, i64 nb) const {
-    const double d = exact(j, X, nb);
-    if (!std::isnan(d)) return d - 1e-9;
+  // A lower bound on pair j's signed distance at the body poses X: the distance of its
+  // capsules' segments less their radii, less 1e-9 m for rounding; where that is below
+  // `enough` and a side is a box or an ellipsoid, exact() less 1e-9 m if it applies
+  // (tighter than that side's capsule, and costlier, so only computed when the capsules
+  // do not settle the question; for spheres and capsules the two are the same).
+  double bound(i64 j, const double* X, i64 nb, double enough) const {
     double ends[2][2][3];
     double radius = 0.0;
     for (int side = 0; side < 2; ++side) {
@@ -1079,8 +1079,18 @@ class PairQueries {
       side_segment(s, X, nb, ends[side]);
     }
     if (!std::isfinite(radius)) return -kInf;
-    return segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
+    const double capsules =
+        segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
+    if (capsules >= enough || shape_kind_.empty() ||
+        std::max(shape_kind_[j], shape_kind_[num_pairs_ + j]) < 2) {
+      return capsules;
+    }
+    const double d = exact(j, X, nb);
+    return std::isnan(d) ? capsules : std::max(capsules, d - 1e-9);
   }
+
+  // bound() as tight as it gets.
+  double tightest_bound(i64 j, const double* X, i64 nb) const { return bound(j, X, nb, kInf); }
 
   // Every pair's signed distance at q into out (np,): exact() where it applies, Drake's
   // narrow phase one pair at a time for the others, on the QueryObject at q that
@@ -1103,7 +1113,9 @@ class PairQueries {
   }
 
   // Every pair's bound (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
-  Array bounds(const Array& X_WB) const { return per_pair(X_WB, &PairQueries::bound); }
+  Array bounds(const Array& X_WB) const {
+    return per_pair(X_WB, &PairQueries::tightest_bound);
+  }
 
   // Every pair's exact() (np,) at the body poses X_WB (nb, 4, 4) (for the tests).
   Array exact_distances(const Array& X_WB) const {
@@ -1119,7 +1131,7 @@ class PairQueries {
     candidates_.clear();
     for (i64 j = 0; j < num_pairs_; ++j) {
       // A pair is skipped only when its bound proves it is beyond (a NaN bound is not).
-      if (!(bound(j, X, nb) >= query_distance)) candidates_.push_back(j);
+      if (!(bound(j, X, nb, query_distance) >= query_distance)) candidates_.push_back(j);
     }
     if (static_cast<i64>(candidates_.size()) > max_single_queries_) {
       const py::list results = query.attr(pairwise_)(query_distance);

@@ -93,21 +93,18 @@ class KinematicsMonitor(LeafSystem):
         task_position = np.empty((rows.shape[0], 3 * nt))
         pair_distance = np.empty((rows.shape[0], self._kin.num_pairs))
         scratch = self._kin.robot_diagram.CreateDefaultContext()
+
+        def context_at(q: np.ndarray) -> Context:  # asked only where Drake is needed
+            self._kin.set_positions(scratch, q)
+            return scratch
+
         for k, q in enumerate(rows):
             q = np.ascontiguousarray(q)
-            set_here = []
-
-            def context_at_q(q=q, set_here=set_here):
-                if not set_here:
-                    self._kin.set_positions(scratch, q)
-                    set_here.append(True)
-                return scratch
-
             if self._task_kernel is not None:
                 self._task_kernel.positions_into(q, task_position[k])
             else:
-                task_position[k] = self._kin.task_positions(context_at_q()).reshape(-1)
-            pair_distance[k] = self._kin.exact_distances(q, context_at_q)
+                task_position[k] = self._kin.task_positions(context_at(q)).reshape(-1)
+            pair_distance[k] = self._kin.exact_distances(q, lambda q=q: context_at(q))
         return task_position, pair_distance
 
     def _calc_context(self, context: Context, value: AbstractValue) -> None:
