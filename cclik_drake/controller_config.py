@@ -177,6 +177,13 @@ class ConstrainedClikConfig:
     # Close the loop on the measured joint state (input port measured_state) instead of
     # the internal integrated state.
     feedback_from_measured: bool = False
+    # Pair distances, witness points and normals of the compiled steps in closed form
+    # where the shapes allow (two spheres or capsules; a sphere or capsule clear of a box
+    # or an ellipsoid), Drake's narrow phase for the others. False asks Drake for every
+    # pair, whose GJK overstates capsule, box and ellipsoid distances by up to about
+    # 0.4 mm near contact (docs/constrained_qp.md, "Closed-form pair witnesses"). The
+    # numpy updates (no compiled kernels) always read Drake's numbers.
+    closed_form_distances: bool = True
 
     def resolved_task_names(self) -> tuple[str, ...]:
         """The descriptor names in stacking order."""

@@ -51,7 +51,11 @@ def native_cases(clik, rng, count, *, near_lower: bool = True):
 
 def compiled_and_numpy(monkeypatch, method: str, **config):
     """(compiled, numpy) controllers of the same method and config: the second built with
-    the kernels off."""
+    the kernels off. The compiled one asks Drake for every pair, as the numpy update does,
+    unless ``closed_form_distances`` says otherwise (the closed forms are compared with
+    Drake's numbers in tests/test_closed_form_witnesses.py)."""
+    config.setdefault("closed_form_distances", False)
+
     def make():
         return make_constrained_clik(config=ConstrainedClikConfig(
             method=MethodConfig(name=method), **config))

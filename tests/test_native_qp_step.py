@@ -210,11 +210,14 @@ def test_one_pair_queries_equal_the_broad_phase_query(method, config):
 @pytest.mark.parametrize("max_single", [16, -1])
 def test_pair_queries_equal_the_python_reading_of_drakes_query(max_single):
     """PairQueries.query_at (one-pair queries, or the broad phase for max_single -1)
-    gives what RobotKinematics.close_pairs reads from Drake's broad-phase query."""
+    gives what RobotKinematics.close_pairs reads from Drake's broad-phase query, when it
+    asks Drake for every pair (closed_forms off)."""
     clik = make_constrained_clik(config=ConstrainedClikConfig(
         method=MethodConfig(name="constrained_qp")))
     kin = clik.kinematics
     queries = kin.pair_queries(max_single)
+    assert queries.closed_forms
+    queries.closed_forms = False
     context = kin.robot_diagram.CreateDefaultContext()
     rng = np.random.default_rng(9)
     found = 0

@@ -621,9 +621,10 @@ py::tuple solve_qp(const Array& H, const Array& f, const Array& A, const Array& 
 // ---- lower bounds on pair distances ---------------------------------------------------------
 
 // The distance between segments [p0, p1] and [q0, q1] (the clamped closest points of the
-// two lines; a degenerate segment is a point).
+// two lines; a degenerate segment is a point), and where given the closest points'
+// parameters: p0 + s (p1 - p0) and q0 + t (q1 - q0).
 double segment_distance(const double* p0, const double* p1, const double* q0,
-                        const double* q1) {
+                        const double* q1, double* s_out = nullptr, double* t_out = nullptr) {
   constexpr double kTiny = 1e-18;
   double d1[3], d2[3], r[3];
   for (int i = 0; i < 3; ++i) {
@@ -663,6 +664,8 @@ double segment_distance(const double* p0, const double* p1, const double* q0,
     const double x = (p0[i] + s * d1[i]) - (q0[i] + t * d2[i]);
     gap += x * x;
   }
+  if (s_out != nullptr) *s_out = s;
+  if (t_out != nullptr) *t_out = t;
   return std::sqrt(gap);
 }
 
@@ -833,7 +836,10 @@ class PairResultReader {
 // frame (0 when they meet). The squared distance of the point at t, the sum over the axes
 // where the point is outside of (|x_i(t)| - half_i)^2, is a quadratic in t between the t
 // where a coordinate crosses a face's plane: minimised exactly on each such interval.
-double segment_box_distance(const double* p0, const double* p1, const double* half) {
+// Where given, t_out gets the closest point's parameter, p0 + t (p1 - p0) (the first
+// minimiser found, in increasing t).
+double segment_box_distance(const double* p0, const double* p1, const double* half,
+                            double* t_out = nullptr) {
   double d[3], t[8];
   int n = 0;
   t[n++] = 0.0;
@@ -847,7 +853,7 @@ double segment_box_distance(const double* p0, const double* p1, const double* ha
     }
   }
   std::sort(t, t + n);
-  double best = kInf;
+  double best = kInf, best_t = 0.0;
   for (int k = 0; k + 1 < n; ++k) {
     const double a = t[k], b = t[k + 1], middle = 0.5 * (a + b);
     double offset[3] = {0.0, 0.0, 0.0}, slope[3] = {0.0, 0.0, 0.0};
@@ -871,8 +877,12 @@ double segment_box_distance(const double* p0, const double* p1, const double* ha
       const double x = offset[i] + s * slope[i];
       gap += x * x;
     }
-    best = std::min(best, gap);
+    if (gap < best) {
+      best = gap;
+      best_t = s;
+    }
   }
+  if (t_out != nullptr) *t_out = best_t;
   return std::sqrt(best);
 }
 
@@ -919,8 +929,10 @@ double point_ellipsoid_distance(const double* y, const double* a, double* x) {
 // along the segment, minimised in closed form). The distance g(s) of the segment's point
 // at s is convex with g'(s) = (y(s) - x(s)) . (p1 - p0) / g(s) (x the closest point), so
 // its minimum is an end or the root of g', found by regula falsi (Illinois) safeguarded
-// by bisection to 1e-14 of the segment.
-double segment_ellipsoid_distance(const double* p0, const double* p1, const double* a) {
+// by bisection to 1e-14 of the segment. Where given, s_out gets the parameter of the
+// closest point found, p0 + s (p1 - p0).
+double segment_ellipsoid_distance(const double* p0, const double* p1, const double* a,
+                                  double* s_out = nullptr) {
   double d[3];
   double c2 = 0.0, c1 = 0.0, c0 = -1.0;
   for (int i = 0; i < 3; ++i) {
@@ -939,17 +951,21 @@ double segment_ellipsoid_distance(const double* p0, const double* p1, const doub
     value = point_ellipsoid_distance(y, a, x);
     return ((y[0] - x[0]) * d[0] + (y[1] - x[1]) * d[1] + (y[2] - x[2]) * d[2]) / value;
   };
+  if (s_out != nullptr) *s_out = 0.0;
   double lo = 0.0, f_lo = slope_at(0.0);
   const double g0 = value;
   if (c2 == 0.0 || f_lo >= 0.0) return g0;
   double hi = 1.0, f_hi = slope_at(1.0);
+  if (s_out != nullptr) *s_out = 1.0;
   if (f_hi <= 0.0) return value;
   double best = std::min(g0, value);
+  if (s_out != nullptr && g0 <= value) *s_out = 0.0;
   int side = 0;
   for (int iteration = 0; iteration < 200 && hi - lo > 1e-14; ++iteration) {
     double s = (lo * f_hi - hi * f_lo) / (f_hi - f_lo);
     if (!(s > lo && s < hi)) s = 0.5 * (lo + hi);
     const double f = slope_at(s);
+    if (value < best && s_out != nullptr) *s_out = s;
     best = std::min(best, value);
     if (f == 0.0) break;
     if (f < 0.0) {
@@ -968,6 +984,23 @@ double segment_ellipsoid_distance(const double* p0, const double* p1, const doub
 }
 
 // ---- Drake's query of the close pairs ----------------------------------------------------
+
+// Below this distance between two pair sides' cores [m] their normal is left to Drake.
+constexpr double kCoreGap = 1e-9;
+
+// A pair's witness data in closed form (PairQueries::closed_form): side A's nearest point
+// and the unit normal from B to A, both in world.
+struct Witness {
+  double p_WA[3], n_BA[3];
+
+  // From the cores' nearest points c_a, c_b (|c_a - c_b| = core > 0) and side A's radius.
+  void set(const double* c_a, const double* c_b, double core, double radius_a) {
+    for (int i = 0; i < 3; ++i) {
+      n_BA[i] = (c_a[i] - c_b[i]) / core;
+      p_WA[i] = c_a[i] - radius_a * n_BA[i];
+    }
+  }
+};
 
 // Finds the checked pairs closer than a query distance with Drake's narrow phase only
 // where it is needed: each pair side has a capsule that contains its geometry (a segment
@@ -1034,19 +1067,39 @@ class PairQueries {
   // numbers for capsules and ellipsoids come from GJK, which can overstate a distance by
   // up to about 1 mm (tests/test_exact_distances.py), and from the same closed forms for
   // a sphere and a sphere or box.
-  double exact(i64 j, const double* X, i64 nb) const {
+  double exact(i64 j, const double* X, i64 nb) const { return closed_form(j, X, nb, nullptr); }
+
+  // exact(), and where `witness` is given and the distance is not NaN, its witness data:
+  // p_WA, the point of side A's geometry nearest to side B (world), and n_BA (world), the
+  // unit normal from B to A, so that side B's point is p_WA - d n_BA. With c_A, c_B the
+  // nearest points of the two cores (segments, or a box or ellipsoid itself),
+  // n_BA = (c_A - c_B) / |c_A - c_B| and p_WA = c_A - r_A n_BA. NaN (Drake's narrow phase
+  // decides) also where the cores meet or nearly meet (|c_A - c_B| <= 1e-9 m): the
+  // normal is then undefined.
+  double closed_form(i64 j, const double* X, i64 nb, Witness* witness) const {
     if (shape_kind_.empty()) return kNaN;
     const i64 sa = j, sb = num_pairs_ + j;
     const int ka = static_cast<int>(shape_kind_[sa]), kb = static_cast<int>(shape_kind_[sb]);
+    const double ra = radius_.data()[sa], rb = radius_.data()[sb];
     if (ka == 1 && kb == 1) {
-      double a[2][3], b[2][3];
+      double a[2][3], b[2][3], s = 0.0, t = 0.0;
       side_segment(sa, X, nb, a);
       side_segment(sb, X, nb, b);
-      return segment_distance(a[0], a[1], b[0], b[1]) - radius_.data()[sa] -
-             radius_.data()[sb];
+      const double core = segment_distance(a[0], a[1], b[0], b[1], &s, &t);
+      const double d = core - ra - rb;
+      if (witness == nullptr) return d;
+      if (!(core > kCoreGap)) return kNaN;
+      double c_a[3], c_b[3];
+      for (int i = 0; i < 3; ++i) {
+        c_a[i] = a[0][i] + s * (a[1][i] - a[0][i]);
+        c_b[i] = b[0][i] + t * (b[1][i] - b[0][i]);
+      }
+      witness->set(c_a, c_b, core, ra);
+      return d;
     }
     if (std::min(ka, kb) != 1 || std::max(ka, kb) < 2) return kNaN;
-    const i64 swept = ka == 1 ? sa : sb, other = ka == 1 ? sb : sa;
+    const bool a_swept = ka == 1;
+    const i64 swept = a_swept ? sa : sb, other = a_swept ? sb : sa;
     double segment[2][3], X_WO[16], local[2][3];
     side_segment(swept, X, nb, segment);
     side_pose(other, X, nb, X_WO);
@@ -1058,11 +1111,35 @@ class PairQueries {
       }
     }
     const double* half = half_.data() + 3 * other;
-    const double gap = std::max(ka, kb) == 2 ? segment_box_distance(local[0], local[1], half)
-                                             : segment_ellipsoid_distance(local[0], local[1],
-                                                                          half);
-    const double d = gap - radius_.data()[swept];
-    return gap > 0.0 && d > 0.0 ? d : kNaN;  // penetration: Drake's depth
+    const bool box = std::max(ka, kb) == 2;
+    double at = 0.0;
+    const double gap = box ? segment_box_distance(local[0], local[1], half, &at)
+                           : segment_ellipsoid_distance(local[0], local[1], half, &at);
+    const double r = radius_.data()[swept];
+    const double d = gap - r;
+    if (!(gap > 0.0 && d > 0.0)) return kNaN;  // penetration: Drake's depth
+    if (witness == nullptr) return d;
+    if (!(gap > kCoreGap)) return kNaN;
+    double y[3], x[3];  // the segment's nearest point and the shape's, in the shape's frame
+    for (int i = 0; i < 3; ++i) y[i] = local[0][i] + at * (local[1][i] - local[0][i]);
+    if (box) {
+      for (int i = 0; i < 3; ++i) x[i] = std::min(std::max(y[i], -half[i]), half[i]);
+    } else if (point_ellipsoid_distance(y, half, x) < 0.0) {
+      return kNaN;
+    }
+    double y_W[3], x_W[3];
+    transform(X_WO, y, 1.0, y_W);
+    transform(X_WO, x, 1.0, x_W);
+    double core = 0.0;
+    for (int i = 0; i < 3; ++i) core += (y_W[i] - x_W[i]) * (y_W[i] - x_W[i]);
+    core = std::sqrt(core);
+    if (!(core > kCoreGap)) return kNaN;
+    if (a_swept) {
+      witness->set(y_W, x_W, core, r);
+    } else {
+      witness->set(x_W, y_W, core, 0.0);
+    }
+    return d;
   }
 
   // A lower bound on pair j's signed distance at the body poses X: the distance of its
@@ -1122,28 +1199,69 @@ class PairQueries {
     return per_pair(X_WB, &PairQueries::exact);
   }
 
-  // Drake's query on `query` (the QueryObject at the body poses X): `distance` (np,) gets
-  // every pair's distance capped at query_distance (a pair beyond it reads as
-  // query_distance), `close` the pairs closer than jacobian_distance (as
-  // PairResultReader::read gives them).
-  void query(const double* X, i64 nb, const py::object& query, double jacobian_distance,
+  // The close pairs at the body poses X: `distance` (np,) gets every pair's distance
+  // capped at query_distance (a pair beyond it reads as query_distance), `close` the pairs
+  // closer than jacobian_distance (as PairResultReader::read gives them). A pair whose
+  // bound proves it beyond query_distance is not computed. With closed_forms(), a pair
+  // closed_form() covers is computed here (unswapped, its witness point in side A's
+  // geometry frame); the others are asked of Drake on `source`: the QueryObject at X, or a
+  // callable that returns it (called only when a pair needs Drake, e.g. to write q into
+  // the scene graph's context first). Drake's pose update then runs once.
+  void query(const double* X, i64 nb, const py::object& source, double jacobian_distance,
              double query_distance, double* distance, ClosePairs* close) {
-    candidates_.clear();
-    for (i64 j = 0; j < num_pairs_; ++j) {
-      // A pair is skipped only when its bound proves it is beyond (a NaN bound is not).
-      if (!(bound(j, X, nb, query_distance) >= query_distance)) candidates_.push_back(j);
-    }
-    if (static_cast<i64>(candidates_.size()) > max_single_queries_) {
-      const py::list results = query.attr(pairwise_)(query_distance);
-      reader_.read(results, jacobian_distance, query_distance, distance, close);
-      return;
-    }
     std::fill(distance, distance + num_pairs_, query_distance);
     close->active.clear();
     close->swapped.clear();
     close->p_ACa.clear();
     close->nhat.clear();
     close->distance.clear();
+    candidates_.clear();
+    for (i64 j = 0; j < num_pairs_; ++j) {
+      // A pair is skipped only when its bound proves it is beyond (a NaN bound is not).
+      if (bound(j, X, nb, query_distance) >= query_distance) continue;
+      Witness w;
+      const double d = closed_forms_ ? closed_form(j, X, nb, &w) : kNaN;
+      if (std::isnan(d)) {
+        candidates_.push_back(j);
+        continue;
+      }
+      distance[j] = std::min(d, query_distance);
+      if (!(d < jacobian_distance)) continue;
+      double X_WA[16], p_A[3];
+      side_pose(j, X, nb, X_WA);
+      for (int i = 0; i < 3; ++i) {  // R_WAᵀ (p_WA - p_WoA)
+        double sum = 0.0;
+        for (int r = 0; r < 3; ++r) sum += X_WA[4 * r + i] * (w.p_WA[r] - X_WA[4 * r + 3]);
+        p_A[i] = sum;
+      }
+      close->active.push_back(j);
+      close->swapped.push_back(0);
+      close->distance.push_back(d);
+      close->p_ACa.insert(close->p_ACa.end(), p_A, p_A + 3);
+      close->nhat.insert(close->nhat.end(), w.n_BA, w.n_BA + 3);
+    }
+    if (candidates_.empty()) return;
+    const py::object query = PyCallable_Check(source.ptr()) ? source() : source;
+    if (static_cast<i64>(candidates_.size()) > max_single_queries_) {
+      const py::list results = query.attr(pairwise_)(query_distance);
+      broad_distance_.resize(num_pairs_);
+      reader_.read(results, jacobian_distance, query_distance, broad_distance_.data(),
+                   &broad_);
+      asked_.assign(num_pairs_, 0);
+      for (const i64 j : candidates_) {
+        asked_[j] = 1;
+        distance[j] = broad_distance_[j];
+      }
+      for (size_t i = 0; i < broad_.active.size(); ++i) {
+        if (!asked_[broad_.active[i]]) continue;
+        close->active.push_back(broad_.active[i]);
+        close->swapped.push_back(broad_.swapped[i]);
+        close->distance.push_back(broad_.distance[i]);
+        close->p_ACa.insert(close->p_ACa.end(), &broad_.p_ACa[3 * i], &broad_.p_ACa[3 * i] + 3);
+        close->nhat.insert(close->nhat.end(), &broad_.nhat[3 * i], &broad_.nhat[3 * i] + 3);
+      }
+      return;
+    }
     const py::object single = query.attr(single_);
     for (const i64 j : candidates_) {
       const py::object result = single(ids_a_[j], ids_b_[j]);
@@ -1162,6 +1280,11 @@ class PairQueries {
       PairResultReader::append3(result.attr(nhat_BA_W_), &close->nhat);
     }
   }
+
+  // Whether query() computes the pairs closed_form() covers itself (true, the default) or
+  // asks Drake for every pair (its GJK numbers; the tests' reference).
+  bool closed_forms() const { return closed_forms_; }
+  void set_closed_forms(bool on) { closed_forms_ = on; }
 
   // query() at the joint positions q (the body poses by body_poses' forward kinematics;
   // `query` must be the QueryObject at q): (distance (np,), active, swapped, p_ACa (k, 3),
@@ -1226,7 +1349,10 @@ class PairQueries {
   i64 max_single_queries_ = 0, num_pairs_ = 0, num_q_ = 0;
   JointTree tree_;
   std::vector<double> X_;
-  ClosePairs close_;
+  ClosePairs close_, broad_;
+  std::vector<double> broad_distance_;
+  std::vector<char> asked_;
+  bool closed_forms_ = true;
   PairResultReader reader_;
   std::vector<py::object> ids_a_, ids_b_;
   std::vector<i64> id_a_value_, single_swapped_, candidates_, shape_kind_;
@@ -1432,11 +1558,11 @@ class QpControllerStep {
     return py::make_tuple(q_next, qdot, error, flags);
   }
 
-  // The same update with Drake's query made here, on `query` (the scene graph's
-  // QueryObject at q), by `pairs` (PairQueries::query), written in place into q_next,
-  // qdot (n,), error (3 nt,) and distance (np,: every pair's distance, a pair beyond
-  // query_distance reading as query_distance), e.g. views of the controller's next
-  // state. Returns the flags.
+  // The same update with the close pairs' query made here by `pairs` (PairQueries::query;
+  // `query` the scene graph's QueryObject at q, or a callable that returns it), written
+  // in place into q_next, qdot (n,), error (3 nt,) and distance (np,: every pair's
+  // distance, a pair beyond query_distance reading as query_distance), e.g. views of the
+  // controller's next state. Returns the flags.
   int step_query(const Array& q, const Array& qdot_prev, const Array& x_ref,
                  const Array& x_dot_ref, const py::object& query, PairQueries& pairs,
                  double jacobian_distance, double query_distance, py::array q_next,
@@ -2029,13 +2155,14 @@ class PaperControllerStep {
     return run(q, x_ref, x_dot_ref, history_H, history_P);
   }
 
-  // step with Drake's query made here, on `query` (the scene graph's QueryObject at q),
-  // by `pairs` (PairQueries::query, pairs closer than query_distance; those closer than
-  // jacobian_distance act), written in place, e.g. into the views of the controller's next
-  // state: q_next, qdot (n,), error (3 nt,), distance (np,: every pair's distance capped
-  // at query_distance), w (n,), next_H, next_P (as history_H, history_P). Returns the
-  // flags; with kDefer the outputs but distance are incomplete and the caller runs the
-  // numpy update (which writes all of them).
+  // step with the close pairs' query made here, on `query` (the scene graph's QueryObject
+  // at q, or a callable that returns it), by `pairs` (PairQueries::query, pairs closer
+  // than query_distance; those closer than jacobian_distance act), written in place, e.g.
+  // into the views of the controller's next state: q_next, qdot (n,), error (3 nt,),
+  // distance (np,: every pair's distance capped at query_distance), w (n,), next_H,
+  // next_P (as history_H, history_P). Returns the flags; with kDefer the outputs but
+  // distance are incomplete and the caller runs the numpy update (which writes all of
+  // them).
   int step_query(const Array& q, const Array& x_ref, const Array& x_dot_ref,
                  const py::object& query, PairQueries& pairs, double jacobian_distance,
                  double query_distance, const Array& history_H, const Array& history_P,
@@ -2795,7 +2922,10 @@ PYBIND11_MODULE(_kernels, module) {
       .def("set_exact_shapes", &PairQueries::set_exact_shapes)
       .def("exact_distances", &PairQueries::exact_distances)
       .def("distances_at", &PairQueries::distances_at)
-      .def("query_at", &PairQueries::query_at);
+      .def("query_at", &PairQueries::query_at)
+      .def_property("closed_forms", &PairQueries::closed_forms, &PairQueries::set_closed_forms,
+                    "Whether the query computes the pairs it has closed forms for itself "
+                    "(default) or asks Drake for every pair.");
   py::class_<PairResultReader>(module, "PairResultReader")
       .def(py::init<const Index&, const Index&>())
       .def("distances_by_order", &PairResultReader::distances_by_order);

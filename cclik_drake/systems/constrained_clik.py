@@ -244,12 +244,17 @@ class ConstrainedClik(JointPositionController):
         # below, _update_qp, is its reference and the fallback).
         self._plant = robot.plant
         self._scratch_views = None  # (scratch robot context, its plant context, QueryObject)
-        # Drake's query of the close pairs, made by the compiled steps (None without them):
-        # one narrow-phase query per pair that its bounding capsules do not rule out. That
-        # was faster than Drake's broad phase at every count measured (ASIMO, all 33 pairs:
-        # 150 against 209 µs; G1, 107 of 232 mesh pairs: 850 against 1008 µs), so the
-        # broad phase (PairQueries' other path) is left to the tests, as the reference.
+        self._scratch_q = None  # the q of the compiled step being computed
+        # The close pairs' query of the compiled steps (None without them): a pair its
+        # bounding capsules do not rule out is computed in closed form where its shapes
+        # allow (config.closed_form_distances), else by one narrow-phase query of Drake's.
+        # One query per pair was faster than Drake's broad phase at every count measured
+        # (ASIMO, all 33 pairs: 150 against 209 µs; G1, 107 of 232 mesh pairs: 850 against
+        # 1008 µs), so the broad phase (PairQueries' other path) is left to the tests, as
+        # the reference.
         self._pair_queries = self._kin.pair_queries(max_single_queries=self._np)
+        if self._pair_queries is not None:
+            self._pair_queries.closed_forms = bool(self._config.closed_form_distances)
         self._native_step = self._make_native_step() if method.qp_update else None
         self._native_paper_step = (None if method.qp_update
                                    else self._make_native_paper_step(method))
@@ -342,27 +347,35 @@ class ConstrainedClik(JointPositionController):
             c.collision_deceleration, self._dt, _CLAMP_COUNT_TOLERANCE)
 
     def _read_native_inputs(self, context: Context, discrete) -> tuple:
-        """``(q, query_object, x_ref, x_dot_ref)`` of a compiled update: ``q`` a read-only
-        view of the state (or the measured positions), written into the scratch robot
-        context, and the scene graph's ``QueryObject`` of that context.
+        """``(q, query, x_ref, x_dot_ref)`` of a compiled update: ``q`` a read-only view of
+        the state (or the measured positions) and ``query`` the scene graph's
+        ``QueryObject`` at ``q``, or a callable that returns it.
 
-        The scratch context's plant context and ``QueryObject`` are looked up once per
-        system context (pydrake returns the same objects while they are held; Drake's
-        ``QueryObject`` stays valid for its context and updates poses when queried)."""
+        Without measured feedback ``query`` is :meth:`_scratch_query`: most steps need no
+        Drake call (the closed-form pairs), so ``q`` is written into the scratch robot
+        context only when the compiled step asks for the ``QueryObject``. The scratch
+        context's plant context and ``QueryObject`` are looked up once per system context
+        (pydrake returns the same objects while they are held; Drake's ``QueryObject``
+        stays valid for its context and updates poses when queried)."""
         if self._measured_state is not None:
             q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
             return q, self._kin.query_object(robot_context), x_ref, x_dot_ref
-        q = discrete.value(self._q_index)
+        q = self._scratch_q = discrete.value(self._q_index)
         robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
             context).GetMutableValueOrThrow()
         held = self._scratch_views
         if held is None or held[0] is not robot_context:
-            held = self._scratch_views = (robot_context,
-                                          self._kin.plant_context(robot_context),
-                                          self._kin.query_object(robot_context))
-        self._plant.SetPositions(held[1], q)
-        return (q, held[2], self._reference_position.Eval(context),
+            self._scratch_views = (robot_context, self._kin.plant_context(robot_context),
+                                   self._kin.query_object(robot_context))
+        return (q, self._scratch_query, self._reference_position.Eval(context),
                 self._reference_velocity.Eval(context))
+
+    def _scratch_query(self):
+        """The scratch robot context's ``QueryObject``, with the step's ``q`` written into
+        that context first (called by the compiled step when a pair needs Drake)."""
+        _, plant_context, query = self._scratch_views
+        self._plant.SetPositions(plant_context, self._scratch_q)
+        return query
 
     def _finish_native_step(self, context: Context, out, flags: int, failed: int,
                             x_ref: np.ndarray, x_dot_ref: np.ndarray, started: float) -> None:
