@@ -13,6 +13,7 @@ from cclik_drake.core.methods import MethodConfig
 from cclik_drake.systems.constrained_clik import ConstrainedClikConfig, make_constrained_clik
 
 from .native_cases import native_cases
+from .test_native_qp_step import _step
 
 pytestmark = pytest.mark.skipif(not kernels.available,
                                 reason="the compiled kernels are off or missing")
@@ -153,3 +154,24 @@ def test_the_config_switches_the_closed_forms_off():
     off = make_constrained_clik(config=ConstrainedClikConfig(
         method=MethodConfig(name="hybrid"), closed_form_distances=False))
     assert on._pair_queries.closed_forms and not off._pair_queries.closed_forms
+
+
+def test_pairs_left_to_drake_are_queried_at_the_steps_q(clik):
+    """A compiled step through the ports writes q into the scene graph's context only when
+    a pair needs Drake (a hand pressed into the chest's box): that pair's distance is
+    Drake's at the step's q, not at the context's earlier positions."""
+    kin = clik.kinematics
+    queries = kin.pair_queries(kin.num_pairs)
+    context = kin.robot_diagram.CreateDefaultContext()
+    reach = clik._query_distance
+    asked = 0
+    for q, qdot_prev, x_ref, x_dot_ref in native_cases(clik, np.random.default_rng(23), 80,
+                                                        near_lower=False):
+        out = _step(clik, q, qdot_prev, x_ref, x_dot_ref)
+        kin.set_positions(context, q)
+        drake = np.minimum(kin.all_distances(context), reach)
+        needs_drake = np.isnan(queries.exact_distances(kernels.native.body_poses(q, *kin._tree)))
+        for j in np.flatnonzero(needs_drake & (drake < reach)):
+            assert out["pair_distance"][j] == drake[j]
+            asked += 1
+    assert asked >= 5, asked
