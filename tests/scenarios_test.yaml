@@ -61,6 +61,7 @@ OneOfEverything:
     task_gains: {left_wrist: 25.0, right_wrist: 25.0}
     joint_velocity_limit_scale: 0.8
     feedback_from_measured: true
+    closed_form_distances: false
   servo:
     enabled: true
     time_step: 0.0005
