@@ -8,9 +8,10 @@ is one :func:`cclik_drake.runner.run_scenario` in a worker process; its numbers 
 study times the controller step against the number of checked pairs (obstacle spheres
 added) and of task descriptors.
 
-``results.json`` is rewritten atomically after every finished run, so an interrupted
-benchmark keeps what it finished and ``resume=True`` skips it. ``REPORT.md`` and the
-figures are written at the end (also after an interruption).
+``results.json`` is rewritten atomically after every finished batch (the runs of a clip
+and task set, which a worker returns together), so an interrupted benchmark keeps what it
+finished and ``resume=True`` skips it. ``REPORT.md`` and the figures are written at the
+end (also after an interruption).
 
 This module runs the benchmark and keeps ``results.json``; the jobs, the report and the
 grading of its targets are in :mod:`cclik_drake.bench`.
@@ -162,16 +163,40 @@ def _load_results(path: Path) -> dict[str, Any] | None:
     return data
 
 
-def _write_results(path: Path, data: dict[str, Any]) -> None:
-    text = json.dumps(json_safe(data), indent=1, allow_nan=False)
-    atomic_write_text(path, text + "\n")
+def _write_results(path: Path, data: dict[str, Any],
+                   cache: dict[int, tuple[dict, str]] | None = None) -> None:
+    """``data`` as JSON into ``path``, atomically. With ``cache`` (id -> (run, its JSON)),
+    each run of ``data["runs"]`` is serialised only the first time it is written: the
+    file grows to about 0.6 MB, whose whole dump took the driver 55 ms at every write,
+    CPU the timed workers then lost (the 4 ms steps of a preempted worker)."""
+    if cache is None:
+        text = json.dumps(json_safe(data), indent=1, allow_nan=False)
+        atomic_write_text(path, text + "\n")
+        return
+    runs = data.get("runs", [])
+    parts = []
+    for run in runs:
+        entry = cache.get(id(run))
+        if entry is None or entry[0] is not run:
+            entry = cache[id(run)] = (run, json.dumps(json_safe(run), indent=1,
+                                                      allow_nan=False))
+        parts.append(entry[1])
+    live = {id(run) for run in runs}
+    for key in [key for key in cache if key not in live]:
+        del cache[key]
+    head = json.dumps(json_safe({k: v for k, v in data.items() if k != "runs"}), indent=1,
+                      allow_nan=False)[:-1].rstrip()
+    separator = ",\n" if head != "{" else "\n"
+    atomic_write_text(path, head + separator + ' "runs": [\n' + ",\n".join(parts)
+                      + "\n ]\n}\n")
 
 
 # ------------------------------------------------------------------ running
 
 def _execute(batches: list[list[dict[str, Any]]], workers: int,
-             on_done: Callable[[dict], None], progress: bool) -> bool:
-    """Run ``batches`` in a spawn-context process pool; ``on_done`` gets each result.
+             on_done: Callable[[list[dict]], None], progress: bool) -> bool:
+    """Run ``batches`` in a spawn-context process pool; ``on_done`` gets each finished
+    batch's results (together: a worker returns them together).
 
     The jobs of a batch run one after the other in one worker process.
 
@@ -205,8 +230,7 @@ def _execute(batches: list[list[dict[str, Any]]], workers: int,
                     result.update(status="failed",
                                   error=f"{type(exc).__name__}: {exc}"[:500])
                     results.append(result)
-            for result in results:
-                on_done(result)
+            on_done(results)
             bar.set_postfix_str(f"{Path(batch[0]['clip']).name} {batch[0]['tasks']}"[:40])
             bar.update(len(batch))
     except KeyboardInterrupt:
@@ -314,11 +338,15 @@ def run_benchmark(options: BenchOptions) -> BenchResult:
         _log.info("resume: %d of %d runs already in %s", skipped, total, results_path)
     _write_results(results_path, data)
 
-    def on_done(result: dict[str, Any]) -> None:
-        data["runs"] = [r for r in data["runs"] if r["key"] != result["key"]] + [result]
-        _write_results(results_path, data)
-        if result["status"] != "ok":
-            _log.warning("run %s failed: %s", result["key"], result.get("error", ""))
+    serialised: dict[int, tuple[dict, str]] = {}
+
+    def on_done(results: list[dict[str, Any]]) -> None:
+        keys = {result["key"] for result in results}
+        data["runs"] = [r for r in data["runs"] if r["key"] not in keys] + list(results)
+        _write_results(results_path, data, serialised)  # once per batch
+        for result in results:
+            if result["status"] != "ok":
+                _log.warning("run %s failed: %s", result["key"], result.get("error", ""))
 
     interrupted = _execute(pending, options.workers, on_done, options.progress)
     data["interrupted"] = interrupted

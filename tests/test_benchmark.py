@@ -126,16 +126,36 @@ def test_failed_run_is_reported_and_resume_skips_done_runs(motions, tmp_path):
     assert len(_results(out)["runs"]) == 4  # untouched
 
 
+def test_results_written_with_the_serialised_runs_cached_are_the_same_json(tmp_path):
+    """results.json written with each run serialised once equals the whole dump, also
+    after a run is replaced (a retried run) and with non-finite numbers (null)."""
+    data = {"version": 1, "machine": {"cpus": 2},
+            "runs": [_fake_run("main", "hybrid", i, 1e-4 * (i + 1)) for i in range(3)]}
+    data["runs"][1]["metrics"]["rms_deviation_m"] = float("nan")
+    cache: dict = {}
+    plain, cached = tmp_path / "plain.json", tmp_path / "cached.json"
+    for replace in (False, True):
+        if replace:
+            data["runs"] = data["runs"][:2] + [_fake_run("main", "hybrid", 9, 5e-4)]
+        benchmark._write_results(plain, data)
+        benchmark._write_results(cached, data, cache)
+        assert json.loads(cached.read_text()) == json.loads(plain.read_text())
+        assert len(cache) == 3
+    assert json.loads(cached.read_text())["runs"][2]["key"] == "main|hybrid|9"
+    benchmark._write_results(cached, {"runs": []}, {})
+    assert json.loads(cached.read_text()) == {"runs": []}
+
+
 def test_interrupt_keeps_finished_runs(motions, tmp_path, monkeypatch):
     out = tmp_path / "bench"
     writes = []
     real_write = benchmark._write_results
 
-    def write_then_interrupt(path, data):
-        real_write(path, data)
+    def write_then_interrupt(path, data, cache=None):
+        real_write(path, data, cache)
         writes.append(len(data["runs"]))
-        if len(data["runs"]) == 1 and writes.count(1) == 1:
-            raise KeyboardInterrupt  # the first finished run is on disk: press Ctrl-C
+        if len(data["runs"]) and len(writes) == 2:
+            raise KeyboardInterrupt  # the first finished batch is on disk: press Ctrl-C
 
     monkeypatch.setattr(benchmark, "_write_results", write_then_interrupt)
     result = run_benchmark(BenchOptions(motions=motions, out=out, workers=1,
@@ -145,7 +165,8 @@ def test_interrupt_keeps_finished_runs(motions, tmp_path, monkeypatch):
                                         servo_methods=()))
     assert result.interrupted
     data = _results(out)
-    assert len(data["runs"]) == 1 and data["runs"][0]["status"] == "ok"
+    assert writes[:2] == [0, 3]  # the empty file, then one batch: the three methods
+    assert len(data["runs"]) == 3 and all(r["status"] == "ok" for r in data["runs"])
     assert data["interrupted"] is True
     assert "interrupted" in (out / "REPORT.md").read_text()
 

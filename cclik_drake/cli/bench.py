@@ -25,10 +25,10 @@ runs, on the same machine state. The default method and hybrid also simulate the
 servos (--servo). A retarget study times `cclik-drake retarget CLIP --end 20` in-process
 and from the shell, and the interpreter start-up and imports.
 
-results.json is rewritten atomically after every finished run: Ctrl-C keeps the
-finished runs (and writes REPORT.md from them), and --resume skips runs already
-finished with the same --duration (failed runs are retried). A failed run is recorded
-with its error and does not stop the others.
+results.json is rewritten atomically after every finished batch (a clip and task set):
+Ctrl-C keeps the finished runs (and writes REPORT.md from them), and --resume skips runs
+already finished with the same --duration (failed runs are retried). A failed run is
+recorded with its error and does not stop the others.
 """
 
 
