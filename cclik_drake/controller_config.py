@@ -181,7 +181,7 @@ class ConstrainedClikConfig:
     # where the shapes allow (two spheres or capsules; a sphere or capsule clear of a box
     # or an ellipsoid), Drake's narrow phase for the others. False asks Drake for every
     # pair, whose GJK overstates capsule, box and ellipsoid distances by up to about
-    # 0.4 mm near contact (docs/constrained_qp.md, "Closed-form pair witnesses"). The
+    # 1 mm near contact (docs/constrained_qp.md, "Compiled kernels"). The
     # numpy updates (no compiled kernels) always read Drake's numbers.
     closed_form_distances: bool = True
 
