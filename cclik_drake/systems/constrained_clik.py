@@ -413,6 +413,7 @@ class ConstrainedClik(JointPositionController):
             out.get_mutable_value(self._q_index), out.get_mutable_value(self._qdot_index),
             out.get_mutable_value(self._error_index),
             out.get_mutable_value(self._distance_index))
+        self._scratch_q = None  # a view of this context's state: not kept past the step
         self._finish_native_step(context, out, flags, kernels.native.FAILED, x_ref, x_dot_ref,
                                  started)
 
@@ -484,6 +485,7 @@ class ConstrainedClik(JointPositionController):
             view(self._qdot_index), view(self._error_index), view(self._distance_index),
             view(self._weights_index), view(self._history_H_index),
             view(self._history_P_index))
+        self._scratch_q = None  # a view of this context's state: not kept past the step
         native = kernels.native
         if flags & native.DEFER:
             self.native_deferrals += 1
