@@ -1148,6 +1148,18 @@ class PairQueries {
   // (tighter than that side's capsule, and costlier, so only computed when the capsules
   // do not settle the question; for spheres and capsules the two are the same).
   double bound(i64 j, const double* X, i64 nb, double enough) const {
+    const double capsules = capsule_bound(j, X, nb);
+    if (capsules >= enough || shape_kind_.empty() ||
+        std::max(shape_kind_[j], shape_kind_[num_pairs_ + j]) < 2) {
+      return capsules;
+    }
+    const double d = exact(j, X, nb);
+    return std::isnan(d) ? capsules : std::max(capsules, d - 1e-9);
+  }
+
+  // bound()'s first part: the distance of pair j's capsules' segments less their radii
+  // and 1e-9 m (-inf for a side without a bound).
+  double capsule_bound(i64 j, const double* X, i64 nb) const {
     double ends[2][2][3];
     double radius = 0.0;
     for (int side = 0; side < 2; ++side) {
@@ -1156,14 +1168,7 @@ class PairQueries {
       side_segment(s, X, nb, ends[side]);
     }
     if (!std::isfinite(radius)) return -kInf;
-    const double capsules =
-        segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
-    if (capsules >= enough || shape_kind_.empty() ||
-        std::max(shape_kind_[j], shape_kind_[num_pairs_ + j]) < 2) {
-      return capsules;
-    }
-    const double d = exact(j, X, nb);
-    return std::isnan(d) ? capsules : std::max(capsules, d - 1e-9);
+    return segment_distance(ends[0][0], ends[0][1], ends[1][0], ends[1][1]) - radius - 1e-9;
   }
 
   // bound() as tight as it gets.
@@ -1217,15 +1222,22 @@ class PairQueries {
     close->distance.clear();
     candidates_.clear();
     for (i64 j = 0; j < num_pairs_; ++j) {
-      // A pair is skipped only when its bound proves it is beyond (a NaN bound is not).
-      if (bound(j, X, nb, query_distance) >= query_distance) continue;
+      // A pair is skipped only when a bound proves it is beyond (a NaN bound is not).
+      if (!closed_forms_) {
+        if (!(bound(j, X, nb, query_distance) >= query_distance)) candidates_.push_back(j);
+        continue;
+      }
+      // The capsules first (cheap); then the closed form, computed once, both decides
+      // and gives the witness data (it is the tighter bound of bound() where it applies).
+      if (capsule_bound(j, X, nb) >= query_distance) continue;
       Witness w;
-      const double d = closed_forms_ ? closed_form(j, X, nb, &w) : kNaN;
+      const double d = closed_form(j, X, nb, &w);
       if (std::isnan(d)) {
         candidates_.push_back(j);
         continue;
       }
-      distance[j] = std::min(d, query_distance);
+      if (!(d < query_distance)) continue;  // beyond: it reads as query_distance
+      distance[j] = d;
       if (!(d < jacobian_distance)) continue;
       double X_WA[16], p_A[3];
       side_pose(j, X, nb, X_WA);

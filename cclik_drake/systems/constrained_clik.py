@@ -244,7 +244,6 @@ class ConstrainedClik(JointPositionController):
         # below, _update_qp, is its reference and the fallback).
         self._plant = robot.plant
         self._scratch_views = None  # (scratch robot context, its plant context, QueryObject)
-        self._scratch_q = None  # the q of the compiled step being computed
         # The close pairs' query of the compiled steps (None without them): a pair its
         # bounding capsules do not rule out is computed in closed form where its shapes
         # allow (config.closed_form_distances), else by one narrow-phase query of Drake's.
@@ -351,7 +350,7 @@ class ConstrainedClik(JointPositionController):
         the state (or the measured positions) and ``query`` the scene graph's
         ``QueryObject`` at ``q``, or a callable that returns it.
 
-        Without measured feedback ``query`` is :meth:`_scratch_query`: most steps need no
+        Without measured feedback ``query`` calls :meth:`_scratch_query`: most steps need no
         Drake call (the closed-form pairs), so ``q`` is written into the scratch robot
         context only when the compiled step asks for the ``QueryObject``. The scratch
         context's plant context and ``QueryObject`` are looked up once per system context
@@ -360,21 +359,21 @@ class ConstrainedClik(JointPositionController):
         if self._measured_state is not None:
             q, robot_context, x_ref, x_dot_ref = self._read_step_inputs(context)
             return q, self._kin.query_object(robot_context), x_ref, x_dot_ref
-        q = self._scratch_q = discrete.value(self._q_index)
+        q = discrete.value(self._q_index)
         robot_context = self._scratch_robot_context.get_mutable_cache_entry_value(
             context).GetMutableValueOrThrow()
         held = self._scratch_views
         if held is None or held[0] is not robot_context:
             self._scratch_views = (robot_context, self._kin.plant_context(robot_context),
                                    self._kin.query_object(robot_context))
-        return (q, self._scratch_query, self._reference_position.Eval(context),
+        return (q, lambda: self._scratch_query(q), self._reference_position.Eval(context),
                 self._reference_velocity.Eval(context))
 
-    def _scratch_query(self):
-        """The scratch robot context's ``QueryObject``, with the step's ``q`` written into
-        that context first (called by the compiled step when a pair needs Drake)."""
+    def _scratch_query(self, q: np.ndarray):
+        """The scratch robot context's ``QueryObject``, with ``q`` written into that context
+        first (called by the compiled step when a pair needs Drake)."""
         _, plant_context, query = self._scratch_views
-        self._plant.SetPositions(plant_context, self._scratch_q)
+        self._plant.SetPositions(plant_context, q)
         return query
 
     def _finish_native_step(self, context: Context, out, flags: int, failed: int,
@@ -413,7 +412,6 @@ class ConstrainedClik(JointPositionController):
             out.get_mutable_value(self._q_index), out.get_mutable_value(self._qdot_index),
             out.get_mutable_value(self._error_index),
             out.get_mutable_value(self._distance_index))
-        self._scratch_q = None  # a view of this context's state: not kept past the step
         self._finish_native_step(context, out, flags, kernels.native.FAILED, x_ref, x_dot_ref,
                                  started)
 
@@ -485,7 +483,6 @@ class ConstrainedClik(JointPositionController):
             view(self._qdot_index), view(self._error_index), view(self._distance_index),
             view(self._weights_index), view(self._history_H_index),
             view(self._history_P_index))
-        self._scratch_q = None  # a view of this context's state: not kept past the step
         native = kernels.native
         if flags & native.DEFER:
             self.native_deferrals += 1
