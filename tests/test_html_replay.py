@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import base64
 import math
+import os
 import re
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 
@@ -45,8 +47,13 @@ from cclik_drake.scenario import Scenario
 
 _CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 _WINDOW = (800, 600)
-_TIMEOUT_S = 90
-_ATTEMPTS = 2
+# A render takes 2-21 s here, even with three renders in parallel on 2 cores. Headless
+# Chromium sometimes never ends a virtual-time budget (2 of 36 renders with three in
+# parallel; both attempts of one render in a CI run): the render hangs before the
+# screenshot. Each attempt is bounded well above a slow render, and a hung attempt is
+# retried with a fresh profile, so a browser hang is not reported as a replay bug.
+_TIMEOUT_S = 45
+_ATTEMPTS = 4
 
 
 def _chromium() -> str | None:
@@ -55,30 +62,33 @@ def _chromium() -> str | None:
 
 def _run_chromium(binary: str, page: Path, profile: Path, *action: str) -> tuple[str, str]:
     """Run headless Chromium on ``page`` with ``action`` flags; returns (stdout, stderr)."""
-    command = [
+    flags = [
         binary, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--disable-default-apps", "--disable-extensions", "--no-first-run",
         "--no-default-browser-check", "--host-resolver-rules=MAP * ~NOTFOUND",
-        f"--user-data-dir={profile}", f"--window-size={_WINDOW[0]},{_WINDOW[1]}",
+        f"--window-size={_WINDOW[0]},{_WINDOW[1]}",
         "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000",
-        *action, page.resolve().as_uri(),
+        *action,
     ]
-    # Headless Chromium occasionally hangs with a virtual-time budget (seen once in ~20
-    # runs on a loaded 2-core machine, while the same page renders in seconds): one retry
-    # with a fresh profile, so a hang of the browser is not reported as a replay bug.
     for attempt in range(_ATTEMPTS):
+        suffix = f"-retry{attempt}" if attempt else ""
+        # Its own process group, so that a hung browser's renderer and GPU processes are
+        # killed with it rather than left loading the machine.
+        process = subprocess.Popen([*flags, f"--user-data-dir={profile}{suffix}",
+                                    page.resolve().as_uri()],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   start_new_session=True)
         try:
-            result = subprocess.run(command, capture_output=True, text=True,
-                                    timeout=_TIMEOUT_S, check=False)
+            stdout, stderr = process.communicate(timeout=_TIMEOUT_S)
             break
         except subprocess.TimeoutExpired:
-            if attempt == _ATTEMPTS - 1:
-                raise
-            command[command.index(f"--user-data-dir={profile}")] = \
-                f"--user-data-dir={profile}-retry{attempt + 1}"
-    assert result.returncode == 0, f"chromium failed ({result.returncode}): {result.stderr[-2000:]}"
-    return result.stdout, result.stderr
+            os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+    else:
+        pytest.fail(f"chromium hung {_ATTEMPTS} times in a row ({_TIMEOUT_S} s each) on {page}")
+    assert process.returncode == 0, f"chromium failed ({process.returncode}): {stderr[-2000:]}"
+    return stdout, stderr
 
 
 def _console_errors(stderr: str) -> list[str]:
