@@ -2,11 +2,21 @@
 
 Skipped when the ``ray`` extra is not installed (``pip install 'cclik-drake[ray]'``;
 ``make test`` installs it).
+
+Every ``--ray`` batch runs in a child process, as a user runs it from the shell. A Ray
+driver changes its process for good: after ``ray.shutdown()`` and the cluster's stop, Ray's
+C++ threads (GCS client, core-worker I/O, gRPC: 10 of them) are still running, and Ray's
+own handler has replaced Python's ``faulthandler`` for SIGABRT, so a later abort prints
+nothing. In the test process that matched the unexplained silent SIGABRTs of the whole
+pytest run, minutes later, in unrelated tests (Ray terminates a process whose GCS client
+loses its cluster).
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -40,6 +50,12 @@ def library(tmp_path, shared_motions):
     return root
 
 
+def _batch_in_child(*args: str) -> subprocess.CompletedProcess:
+    """``cclik-drake batch ARGS`` in a fresh interpreter: (returncode, stdout, stderr)."""
+    return subprocess.run([sys.executable, "-m", "cclik_drake.cli", "batch", *args],
+                          capture_output=True, text=True, timeout=600, check=False)
+
+
 def _entries(out):
     data = json.loads((out / "manifest.json").read_text())
     return {e["input"]: e for e in data["clips"]}
@@ -49,10 +65,10 @@ def test_ray_gives_the_same_per_clip_results_as_local_workers(cluster, library, 
                                                               capsys):
     local, shared, gathered = tmp_path / "local", tmp_path / "ray", tmp_path / "gather"
     assert main(["batch", str(library), "--out", str(local), "--workers", "2", *ARGS]) == 1
-    assert main(["batch", str(library), "--out", str(shared), "--ray", cluster, *ARGS]) == 1
-    assert main(["batch", str(library), "--out", str(gathered), "--ray", cluster, "--gather",
-                 *ARGS]) == 1
     capsys.readouterr()
+    for out, extra in ((shared, ()), (gathered, ("--gather",))):
+        run = _batch_in_child(str(library), "--out", str(out), "--ray", cluster, *extra, *ARGS)
+        assert run.returncode == 1, run.stderr[-2000:]  # one corrupt clip
     expected = _entries(local)
     assert expected["cmu/corrupt.bvh"]["status"] == "failed"
     for out in (shared, gathered):
@@ -70,8 +86,8 @@ def test_ray_gives_the_same_per_clip_results_as_local_workers(cluster, library, 
                     if field in a.files:
                         np.testing.assert_array_equal(a[field], b[field])
     # Resume works through Ray too: nothing but the failed clip is run again.
-    assert main(["batch", str(library), "--out", str(shared), "--ray", cluster, *ARGS]) == 1
-    assert "2 already current, 1 run now" in capsys.readouterr().out
+    run = _batch_in_child(str(library), "--out", str(shared), "--ray", cluster, *ARGS)
+    assert run.returncode == 1 and "2 already current, 1 run now" in run.stdout, run.stderr
 
 
 def test_unreachable_cluster_is_a_usage_error(library, tmp_path, capsys):
