@@ -51,7 +51,7 @@ def library(tmp_path, shared_motions):
 
 
 def _batch_in_child(*args: str) -> subprocess.CompletedProcess:
-    """``cclik-drake batch ARGS`` in a fresh interpreter: (returncode, stdout, stderr)."""
+    """``cclik-drake batch ARGS`` in a fresh interpreter, its output captured."""
     return subprocess.run([sys.executable, "-m", "cclik_drake.cli", "batch", *args],
                           capture_output=True, text=True, timeout=600, check=False)
 
